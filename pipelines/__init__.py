@@ -1,0 +1,1 @@
+"""Data pipelines: scenes, robots, tasks, planner, rendering, stores and the data stages."""

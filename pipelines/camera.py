@@ -1,0 +1,116 @@
+"""The fixed third-person camera: pose, per-episode jitter, intrinsics and extrinsics.
+
+World frame, metres, degrees for angles. The default pose is a right-shoulder viewpoint in front of
+and to the right of the robot, looking down at the table so that the whole arm and the table are in
+view. It is the same for every arm (arms are placed so their bases coincide).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+MIN_SIZE, MAX_SIZE = 16, 2048
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A look-at camera.
+
+    Attributes:
+        lookat: point the optical axis passes through, world frame (m).
+        distance: camera-to-lookat distance (m).
+        azimuth: heading of the camera around the world z axis, deg (0 = camera on +x looking -x).
+        elevation: angle below the horizon, deg (positive looks down).
+        fovy: vertical field of view, deg.
+        width, height: image size in pixels.
+    """
+
+    lookat: tuple[float, float, float] = (-0.22, 0.0, 0.97)
+    distance: float = 2.1
+    azimuth: float = -40.0
+    elevation: float = 24.0
+    fovy: float = 45.0
+    width: int = 128
+    height: int = 128
+
+    def __post_init__(self):
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and MIN_SIZE <= v <= MAX_SIZE):
+                raise ValueError(f"camera {name} must be an integer in [{MIN_SIZE}, {MAX_SIZE}], got {v!r}")
+        if not 1.0 <= self.fovy <= 170.0:
+            raise ValueError(f"camera fovy must be in [1, 170] degrees, got {self.fovy}")
+        if self.distance <= 0:
+            raise ValueError(f"camera distance must be positive, got {self.distance}")
+
+    def resized(self, width: int, height: int | None = None) -> "CameraSpec":
+        return replace(self, width=width, height=height if height is not None else width)
+
+    def jittered(self, rng: np.random.Generator, scale: float) -> "CameraSpec":
+        """A perturbed copy mimicking an uncalibrated camera.
+
+        `scale` = 1 gives about ±3 cm of look-at, ±5 cm of distance and ±3° of azimuth/elevation
+        (uniform); 0 returns the camera unchanged.
+        """
+        if scale <= 0:
+            return self
+        u = rng.uniform(-1.0, 1.0, size=6) * scale
+        return replace(
+            self,
+            lookat=tuple(float(v) for v in np.asarray(self.lookat) + 0.03 * u[:3]),
+            distance=float(self.distance + 0.05 * u[3]),
+            azimuth=float(self.azimuth + 3.0 * u[4]),
+            elevation=float(self.elevation + 3.0 * u[5]),
+        )
+
+    def position(self) -> np.ndarray:
+        """Camera centre in the world frame (m)."""
+        az, el = np.deg2rad(self.azimuth), np.deg2rad(self.elevation)
+        offset = self.distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        return np.asarray(self.lookat, dtype=np.float64) + offset
+
+    def rotation(self) -> np.ndarray:
+        """World-from-camera rotation (3x3), MuJoCo convention: camera looks along -z, +y is up."""
+        forward = np.asarray(self.lookat) - self.position()
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        return np.stack([right, up, -forward], axis=1)
+
+    def quat_wxyz(self) -> np.ndarray:
+        """World-from-camera orientation as a unit quaternion (w, x, y, z)."""
+        import mujoco
+
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, self.rotation().reshape(-1))
+        return q
+
+    def intrinsics(self) -> np.ndarray:
+        """Pinhole intrinsics K (3x3) in pixels, OpenCV convention (x right, y down)."""
+        f = 0.5 * self.height / np.tan(np.deg2rad(self.fovy) / 2)
+        return np.array([[f, 0.0, self.width / 2], [0.0, f, self.height / 2], [0.0, 0.0, 1.0]])
+
+    def extrinsics(self) -> np.ndarray:
+        """World-from-camera homogeneous transform (4x4), MuJoCo camera axes."""
+        T = np.eye(4)
+        T[:3, :3] = self.rotation()
+        T[:3, 3] = self.position()
+        return T
+
+    def to_attrs(self) -> dict:
+        """JSON-serialisable description for store attributes."""
+        return {
+            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()},
+            "intrinsics": self.intrinsics().tolist(),
+            "extrinsics_world_from_camera": self.extrinsics().tolist(),
+            "convention": "MuJoCo camera axes (looks along -z, +y up); intrinsics in OpenCV pixels",
+        }
+
+    @classmethod
+    def from_attrs(cls, attrs: dict) -> "CameraSpec":
+        fields = {k: attrs[k] for k in ("lookat", "distance", "azimuth", "elevation", "fovy", "width", "height")}
+        fields["lookat"] = tuple(fields["lookat"])
+        return cls(**fields)

@@ -1,0 +1,54 @@
+"""Offscreen rendering of the scene camera, set up for throughput.
+
+`mujoco.Renderer` returns upright images (row 0 is the top of the picture), so no flip is needed
+anywhere in this project. Multisampling is off in the model (`scene.py`); shadows, reflections,
+skybox and fog are off here unless asked for.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from pipelines.camera import CameraSpec
+
+
+def apply_camera(model: mujoco.MjModel, data: mujoco.MjData, camera_id: int, spec: CameraSpec) -> None:
+    """Move the scene camera to `spec`'s pose and field of view (and update its world pose)."""
+    model.cam_pos[camera_id] = spec.position()
+    model.cam_quat[camera_id] = spec.quat_wxyz()
+    model.cam_fovy[camera_id] = spec.fovy
+    mujoco.mj_camlight(model, data)
+
+
+class FrameRenderer:
+    """Renders `(height, width, 3)` uint8 RGB frames from the scene camera."""
+
+    def __init__(self, model: mujoco.MjModel, camera_id: int, width: int, height: int, quality: bool = False):
+        self.model = model
+        self.camera_id = camera_id
+        self.renderer = mujoco.Renderer(model, height=height, width=width)
+        # robosuite convention: group 0 = collision geoms (hidden), group 1 = visual geoms.
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[0] = 0
+        self.option.sitegroup[:] = 0
+        flags = self.renderer.scene.flags
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
+                     mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG):
+            flags[flag] = bool(quality)
+
+    def render(self, data: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
+        self.renderer.update_scene(data, camera=self.camera_id, scene_option=self.option)
+        return self.renderer.render(out=out)
+
+    def close(self) -> None:
+        try:
+            self.renderer.close()
+        except Exception:  # EGL teardown at interpreter exit can fail harmlessly
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,205 @@
+"""Scene composition: table arena + robot (mount, arm, gripper) + task objects + camera -> MjModel.
+
+A scene *model* depends on `(robot, task, variation)`; the seed only changes the initial state
+(`Task.reset`), so one compiled model serves every seed of a variation.
+
+Control. robosuite's arms have torque motors; we turn each arm motor into a joint position servo
+(`ctrl` = target joint angle in rad, PD gains from the arm's inertia at home, force limits = the
+motor's torque limits) and compensate gravity on the robot's bodies, so the arm tracks joint targets
+sent at the control rate. Gripper actuators are robosuite's own position actuators.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from pipelines.robots import RobotSpec, get_robot
+
+TABLE_TOP_Z = 0.8  # m, height of the table surface
+TABLE_SIZE = (0.9, 1.2, 0.05)  # m, full x, y, thickness
+CAMERA_NAME = "djepa_cam"
+PHYSICS_DT = 0.002  # s
+SERVO_HZ = 6.0  # natural frequency of the joint position servos
+SERVO_DAMPING = 1.0  # damping ratio
+
+
+@dataclass
+class Scene:
+    """A compiled scene and the indices a simulator needs.
+
+    Index arrays refer to `model`: `arm_qpos`/`arm_dof` are qpos/dof addresses of the arm joints,
+    `arm_act`/`grip_act` actuator ids, `tcp_site` the site id of the tool-centre point.
+    """
+
+    robot: RobotSpec
+    task_name: str
+    variation: int
+    model: mujoco.MjModel
+    arm_joints: np.ndarray
+    arm_qpos: np.ndarray
+    arm_dof: np.ndarray
+    arm_act: np.ndarray
+    grip_act: np.ndarray
+    grip_qpos: np.ndarray
+    grip_ctrl_open: np.ndarray
+    grip_ctrl_closed: np.ndarray
+    tcp_site: int
+    camera: int
+    home_qpos: np.ndarray
+    robot_bodies: np.ndarray
+    robot_geoms: np.ndarray
+    gripper_geoms: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    @property
+    def arm_limits(self) -> np.ndarray:
+        """Joint position limits of the arm (rad), shape (dof, 2)."""
+        return self.model.jnt_range[self.arm_joints].copy()
+
+
+def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
+    """Compose and compile the scene of `task` (a `Task` or its name) for `robot`."""
+    import logging
+    import warnings
+
+    from pipelines.tasks import get_task
+
+    spec = get_robot(robot) if isinstance(robot, str) else robot
+    task = get_task(task) if isinstance(task, str) else task
+    task.check_variation(variation)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+        from robosuite.models import MujocoWorldBase
+        from robosuite.models.arenas import TableArena
+
+    world = MujocoWorldBase()
+    robot_model, gripper_model = spec.build()
+    robot_model.set_base_xpos(robot_model.base_xpos_offset["table"](TABLE_SIZE[0]))
+    world.merge(robot_model)
+    arena = TableArena(table_full_size=TABLE_SIZE, table_offset=(0, 0, TABLE_TOP_Z))
+    world.merge(arena)
+    _merge_snippet(world, task.mjcf(variation))
+    ET.SubElement(world.worldbody, "camera", name=CAMERA_NAME, pos="1 0 1.5", quat="1 0 0 0", fovy="45")
+
+    xml = world.get_xml()
+    model = mujoco.MjModel.from_xml_string(xml)
+    model.opt.timestep = PHYSICS_DT
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Throughput: no multisampling; offscreen buffer large enough for re-renders up to 1024 px.
+    model.vis.quality.offsamples = 0
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, 1024)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, 1024)
+
+    name = lambda obj, i: mujoco.mj_id2name(model, obj, i) or ""  # noqa: E731
+    arm_joint_names = list(robot_model.joints)
+    arm_joints = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in arm_joint_names])
+    if (arm_joints < 0).any():
+        raise RuntimeError(f"arm joints not found in compiled model: {arm_joint_names}")
+    arm_act = np.array(
+        [i for i in range(model.nu) if model.actuator_trnid[i, 0] in set(arm_joints.tolist())], dtype=int
+    )
+    arm_act = arm_act[np.argsort([list(arm_joints).index(model.actuator_trnid[i, 0]) for i in arm_act])]
+    grip_act = np.array([i for i in range(model.nu) if name(mujoco.mjtObj.mjOBJ_ACTUATOR, i).startswith("gripper0_")])
+    grip_joints = sorted({int(model.actuator_trnid[i, 0]) for i in grip_act})
+
+    robot_bodies = np.array(
+        [b for b in range(model.nbody) if name(mujoco.mjtObj.mjOBJ_BODY, b).startswith(("robot0_", "gripper0_", "mount0_", "fixed_mount0_"))]
+    )
+    robot_geoms = np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in set(robot_bodies.tolist())])
+    gripper_geoms = np.array(
+        [g for g in robot_geoms if name(mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]).startswith("gripper0_")]
+    )
+
+    # Gripper: actuator commands for open / closed, from robosuite's normalised pattern.
+    opened, closed = spec.gripper_ctrl_pattern()
+    lo, hi = model.actuator_ctrlrange[grip_act].T
+    bias, weight = 0.5 * (hi + lo), 0.5 * (hi - lo)
+    grip_ctrl_open, grip_ctrl_closed = bias + weight * opened, bias + weight * closed
+
+    home = spec.home_qpos()
+    _make_arm_servos(model, arm_joints, arm_act, robot_bodies, home)
+
+    scene = Scene(
+        robot=spec,
+        task_name=task.name,
+        variation=variation,
+        model=model,
+        arm_joints=arm_joints,
+        arm_qpos=model.jnt_qposadr[arm_joints].copy(),
+        arm_dof=model.jnt_dofadr[arm_joints].copy(),
+        arm_act=arm_act,
+        grip_act=grip_act,
+        grip_qpos=model.jnt_qposadr[np.array(grip_joints, dtype=int)].copy(),
+        grip_ctrl_open=grip_ctrl_open,
+        grip_ctrl_closed=grip_ctrl_closed,
+        tcp_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "gripper0_right_grip_site"),
+        camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME),
+        home_qpos=home,
+        robot_bodies=robot_bodies,
+        robot_geoms=robot_geoms,
+        gripper_geoms=gripper_geoms,
+    )
+    if scene.tcp_site < 0:
+        raise RuntimeError("gripper0_right_grip_site not found in the compiled model")
+    scene.info["grip_q_open"], scene.info["grip_q_closed"] = _calibrate_gripper(scene)
+    return scene
+
+
+def _calibrate_gripper(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Finger joint positions of the fully open and fully closed gripper (free air, arm at home)."""
+    model = scene.model
+    data = mujoco.MjData(model)
+    result = []
+    for ctrl in (scene.grip_ctrl_closed, scene.grip_ctrl_open):
+        data.qpos[scene.arm_qpos] = scene.home_qpos
+        data.ctrl[scene.arm_act] = scene.home_qpos
+        data.ctrl[scene.grip_act] = ctrl
+        mujoco.mj_step(model, data, nstep=int(1.0 / model.opt.timestep))
+        result.append(data.qpos[scene.grip_qpos].copy())
+    closed, opened = result
+    return opened, closed
+
+
+def _merge_snippet(world, snippet: str) -> None:
+    """Merge a task's `<mujoco>` snippet (asset, worldbody, contact, equality, ...) into the world."""
+    if not snippet:
+        return
+    root = ET.fromstring(snippet)
+    for section in root:
+        target = world.root.find(section.tag)
+        if target is None:
+            target = ET.SubElement(world.root, section.tag)
+        for child in section:
+            target.append(child)
+
+
+def _make_arm_servos(model: mujoco.MjModel, arm_joints, arm_act, robot_bodies, home: np.ndarray) -> None:
+    """Turn the arm's torque motors into PD position servos with gravity compensation."""
+    data = mujoco.MjData(model)
+    data.qpos[model.jnt_qposadr[arm_joints]] = home
+    mujoco.mj_forward(model, data)
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, M, data.qM)
+    dofs = model.jnt_dofadr[arm_joints]
+    inertia = np.diag(M)[dofs] + model.dof_armature[dofs]
+    omega = 2 * np.pi * SERVO_HZ
+    kp = np.maximum(inertia * omega**2, 20.0)
+    kv = 2 * SERVO_DAMPING * np.sqrt(kp * inertia)
+    for i, a in enumerate(arm_act):
+        torque_limit = model.actuator_ctrlrange[a] * model.actuator_gear[a, 0]
+        j = arm_joints[i]
+        model.actuator_gaintype[a] = mujoco.mjtGain.mjGAIN_FIXED
+        model.actuator_gainprm[a, :3] = [kp[i], 0, 0]
+        model.actuator_biastype[a] = mujoco.mjtBias.mjBIAS_AFFINE
+        model.actuator_biasprm[a, :3] = [0, -kp[i], -kv[i]]
+        model.actuator_gear[a, 0] = 1.0
+        model.actuator_ctrlrange[a] = model.jnt_range[j] if model.jnt_limited[j] else (-4 * np.pi, 4 * np.pi)
+        model.actuator_ctrllimited[a] = 1
+        model.actuator_forcerange[a] = torque_limit
+        model.actuator_forcelimited[a] = 1
+    model.body_gravcomp[robot_bodies] = 1.0
