@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 
 from pipelines.camera import CameraSpec
+from pipelines.scene import HIDDEN_GROUP
 
 
 def apply_camera(model: mujoco.MjModel, data: mujoco.MjData, camera_id: int, spec: CameraSpec) -> None:
@@ -28,9 +29,10 @@ class FrameRenderer:
         self.model = model
         self.camera_id = camera_id
         self.renderer = mujoco.Renderer(model, height=height, width=width)
-        # robosuite convention: group 0 = collision geoms (hidden), group 1 = visual geoms.
+        # robosuite's collision geoms were moved to HIDDEN_GROUP by scene.py; everything else shows.
         self.option = mujoco.MjvOption()
-        self.option.geomgroup[0] = 0
+        self.option.geomgroup[:] = 1
+        self.option.geomgroup[HIDDEN_GROUP] = 0
         self.option.sitegroup[:] = 0
         flags = self.renderer.scene.flags
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,

@@ -22,6 +22,7 @@ from pipelines.robots import RobotSpec, get_robot
 TABLE_TOP_Z = 0.8  # m, height of the table surface
 TABLE_SIZE = (0.9, 1.2, 0.05)  # m, full x, y, thickness
 CAMERA_NAME = "djepa_cam"
+HIDDEN_GROUP = 3  # geom group of robosuite's collision geoms (not rendered)
 PHYSICS_DT = 0.002  # s
 SERVO_HZ = 6.0  # natural frequency of the joint position servos
 SERVO_DAMPING = 1.0  # damping ratio
@@ -83,11 +84,14 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     world.merge(robot_model)
     arena = TableArena(table_full_size=TABLE_SIZE, table_offset=(0, 0, TABLE_TOP_Z))
     world.merge(arena)
+    hidden = _tag_robosuite_collision_geoms(world)
     _merge_snippet(world, task.mjcf(variation))
     ET.SubElement(world.worldbody, "camera", name=CAMERA_NAME, pos="1 0 1.5", quat="1 0 0 0", fovy="45")
 
     xml = world.get_xml()
     model = mujoco.MjModel.from_xml_string(xml)
+    for g in hidden:
+        model.geom_group[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g)] = HIDDEN_GROUP
     model.opt.timestep = PHYSICS_DT
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # Throughput: no multisampling; offscreen buffer large enough for re-renders up to 1024 px.
@@ -120,6 +124,14 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     lo, hi = model.actuator_ctrlrange[grip_act].T
     bias, weight = 0.5 * (hi + lo), 0.5 * (hi - lo)
     grip_ctrl_open, grip_ctrl_closed = bias + weight * opened, bias + weight * closed
+
+    # No arm self-collisions (robosuite's Sawyer base touches its first link, blocking j0): arm and
+    # mount geoms get contype 2 / conaffinity 1, so they still collide with every default geom.
+    # Gripper geoms keep their own settings (linkage grippers rely on them).
+    arm_geoms = np.setdiff1d(robot_geoms, gripper_geoms)
+    colliding = arm_geoms[(model.geom_contype[arm_geoms] != 0) | (model.geom_conaffinity[arm_geoms] != 0)]
+    model.geom_contype[colliding] = 2
+    model.geom_conaffinity[colliding] = 1
 
     home = spec.home_qpos()
     _make_arm_servos(model, arm_joints, arm_act, robot_bodies, home)
@@ -163,6 +175,22 @@ def _calibrate_gripper(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         result.append(data.qpos[scene.grip_qpos].copy())
     closed, opened = result
     return opened, closed
+
+
+def _tag_robosuite_collision_geoms(world) -> list[str]:
+    """Names of robosuite's collision-only geoms (group 0), naming the unnamed ones.
+
+    robosuite keeps collision geoms in group 0 and visuals in group 1, and computes inertia from
+    group 0 only. After compiling we move these to HIDDEN_GROUP, so that task geoms can live in the
+    default group 0 (visible, colliding and massive) while robosuite's collision meshes stay hidden.
+    """
+    names = []
+    for k, geom in enumerate(world.worldbody.iter("geom")):
+        if geom.get("group", "0") == "0":
+            if not geom.get("name"):
+                geom.set("name", f"rs_collision_{k}")
+            names.append(geom.get("name"))
+    return names
 
 
 def _merge_snippet(world, snippet: str) -> None:

@@ -147,8 +147,20 @@ class Sim:
         return np.array([g for g in range(self.model.ngeom) if self.model.geom_bodyid[g] in bodies], dtype=int)
 
     def is_grasping(self, body: str) -> bool:
-        """True if the gripper's fingers touch `body` and the gripper is closing."""
-        return self.gripper_command > 0.5 and self.in_contact(self.scene.gripper_geoms, self.body_geoms(body))
+        """True if the gripper is closing and `body` is touched by at least two different gripper
+        bodies (two fingers, or a finger and a pad)."""
+        if self.gripper_command <= 0.5:
+            return False
+        obj = set(int(g) for g in self.body_geoms(body))
+        grip = set(int(g) for g in self.scene.gripper_geoms)
+        touching = set()
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g1 in obj and g2 in grip:
+                touching.add(int(self.model.geom_bodyid[g2]))
+            elif g2 in obj and g1 in grip:
+                touching.add(int(self.model.geom_bodyid[g1]))
+        return len(touching) >= 2
 
     # ------------------------------------------------------------------ full state
     def get_state(self) -> np.ndarray:

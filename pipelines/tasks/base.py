@@ -55,7 +55,12 @@ class Task(ABC):
     def mjcf(self, variation: int) -> str:
         """A `<mujoco>` snippet with the task's `<asset>` and `<worldbody>` (and any `<contact>`,
         `<equality>`...) to merge into the scene. World frame, metres; the table top is at
-        z = TABLE_TOP_Z, centred at x = y = 0; the robot base sits at about x = -0.61."""
+        z = TABLE_TOP_Z, centred at x = y = 0; the robot base sits at about x = -0.61.
+
+        Geom groups: put task geoms in the default group 0 -- they are rendered, collide, and
+        carry mass (robosuite's compiler takes inertia from group 0 only, so a group-1 geom has no
+        mass). robosuite's own collision geoms are moved to a hidden group by `scene.py`.
+        Purely visual geoms: group 1 with contype="0" conaffinity="0"."""
 
     @abstractmethod
     def reset(self, sim, rng: np.random.Generator) -> None:

@@ -1,0 +1,220 @@
+"""robosuite's Lift: pick the cube up off the table.
+
+Mirrors `robosuite/environments/manipulation/lift.py` (robosuite 1.5.2):
+
+- object (`Lift._load_model`): `BoxObject(name="cube", size_min=[0.020]*3, size_max=[0.022]*3,
+  rgba=[1, 0, 0, 1], material=redwood)` with the `WoodRed` texture; we build the same robosuite
+  object, and the variation fixes the half-sizes (inside robosuite's [0.020, 0.022] m range) and the
+  wood texture;
+- placement (`UniformRandomSampler(x_range=[-0.03, 0.03], y_range=[-0.03, 0.03], rotation=None,
+  reference_pos=table_offset, z_offset=0.01)`): x, y uniform in +-3 cm of the table centre, yaw
+  uniform in [0, 2 pi), bottom 1 cm above the table top;
+- success (`Lift._check_success`): `cube_height > table_height + 0.04`, the cube body's z above the
+  table top (`table_offset[2]` = 0.8, our TABLE_TOP_Z) plus 4 cm.
+
+This module also holds the helpers shared by the robosuite mirrors (`stack`, `door`): building a
+robosuite object's MJCF, robosuite's wood materials, and robosuite's exact `_check_grasp`.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
+from pipelines.scene import TABLE_TOP_Z
+from pipelines.tasks import register
+from pipelines.tasks.base import Task, grasp_pose, symmetric_yaw
+
+# ---------------------------------------------------------------------------- robosuite helpers
+
+
+def rs_import():
+    """Import robosuite's object models quietly (its import logs warnings)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+        from robosuite.models import objects
+        from robosuite.utils import mjcf_utils
+    return objects, mjcf_utils
+
+
+def wood(texture: str, name: str):
+    """robosuite's `CustomMaterial` for a textured cube, with the attributes of Lift / Stack."""
+    _, mjcf_utils = rs_import()
+    return mjcf_utils.CustomMaterial(
+        texture=texture,
+        tex_name=name,
+        mat_name=f"{name}_mat",
+        tex_attrib={"type": "cube"},
+        mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"},
+    )
+
+
+def rs_box(name: str, half_size, rgba, texture: str):
+    """robosuite `BoxObject` of exact half-sizes `half_size` (m) with a robosuite wood texture."""
+    objects, _ = rs_import()
+    half_size = [float(s) for s in half_size]
+    return objects.BoxObject(
+        name=name, size_min=half_size, size_max=half_size, rgba=list(rgba), material=wood(texture, texture.lower()),
+    )
+
+
+def rs_snippet(*objs, extra_assets: str = "", extra_bodies: str = "") -> str:
+    """A `<mujoco>` snippet holding robosuite objects' assets and bodies (absolute asset paths)."""
+    root = ET.Element("mujoco")
+    asset = ET.SubElement(root, "asset")
+    world = ET.SubElement(root, "worldbody")
+    for obj in objs:
+        for child in obj.asset:
+            asset.append(child)
+        world.append(obj.get_obj())
+    if extra_assets:
+        for child in ET.fromstring(f"<asset>{extra_assets}</asset>"):
+            asset.append(child)
+    if extra_bodies:
+        for child in ET.fromstring(f"<worldbody>{extra_bodies}</worldbody>"):
+            world.append(child)
+    return ET.tostring(root, encoding="unicode")
+
+
+def _geom_ids(model, names) -> set[int]:
+    import mujoco
+
+    ids = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names}
+    ids.discard(-1)
+    return ids
+
+
+def rs_contact(sim, geoms_1, geoms_2) -> bool:
+    """robosuite's `sim_utils.check_contact(sim, geoms_1, geoms_2)`: any active contact between a geom
+    named in `geoms_1` and one named in `geoms_2`."""
+    key = ("rs_geoms", tuple(geoms_1), tuple(geoms_2))
+    cache = sim.scene.info.setdefault("rs_cache", {})
+    if key not in cache:
+        cache[key] = (_geom_ids(sim.model, geoms_1), _geom_ids(sim.model, geoms_2))
+    a, b = cache[key]
+    d = sim.data
+    g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
+    for x, y in zip(g1, g2):
+        if (x in a and y in b) or (x in b and y in a):
+            return True
+    return False
+
+
+def fingerpad_geoms(sim) -> list[list[str]]:
+    """The gripper's robosuite `important_geoms["left_fingerpad"]` and `["right_fingerpad"]` groups."""
+    cached = sim.scene.info.get("rs_fingerpads")
+    if cached is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+            from robosuite.models.grippers import gripper_factory
+        g = gripper_factory(sim.scene.robot.gripper, idn="0_right")
+        cached = [list(g.important_geoms["left_fingerpad"]), list(g.important_geoms["right_fingerpad"])]
+        sim.scene.info["rs_fingerpads"] = cached
+    return cached
+
+
+def rs_check_grasp(sim, object_geoms) -> bool:
+    """robosuite's `ManipulationEnv._check_grasp(gripper, object_geoms)`: at least one geom of both the
+    left and the right finger-pad groups touches one of `object_geoms` (names)."""
+    return all(rs_contact(sim, group, object_geoms) for group in fingerpad_geoms(sim))
+
+
+def rs_contact_geoms(sim, body: str) -> list[str]:
+    """Names of the colliding geoms of `body`'s subtree (robosuite's `contact_geoms` of an object)."""
+    import mujoco
+
+    key = ("contact_geoms", body)
+    cache = sim.scene.info.setdefault("rs_cache", {})
+    if key not in cache:
+        m = sim.model
+        cache[key] = [
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+            for g in sim.body_geoms(body)
+            if (m.geom_contype[g] or m.geom_conaffinity[g]) and mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+        ]
+    return cache[key]
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """robosuite's `UniformRandomSampler._sample_quat` for rotation_axis="z": wxyz."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def quat_yaw(q) -> float:
+    """Yaw (rad) of a wxyz quaternion about world z."""
+    w, x, y, z = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def pick_steps(sim, body: str, grasp_z_offset: float = 0.0, yaw_period: float = np.pi / 2,
+               lift_to: float = 0.12, approach: float = 0.10) -> list:
+    """Top-down pick of free body `body`: pre-grasp above it, descend, close, lift to `lift_to` m
+    above the table."""
+    pos = sim.body_pos(body)
+    yaw = symmetric_yaw(quat_yaw(sim.body_quat(body)), yaw_period)
+    grasp = grasp_pose(sim, pos + np.array([0.0, 0.0, grasp_z_offset]), yaw)
+    return [
+        Grip(0.0, 0.3, label="open"),
+        MoveFree(grasp.offset(dz=approach), label="pre-grasp"),
+        MoveLinear(grasp, speed=0.06, label="descend", contact_ok=(body,)),
+        Grip(1.0, 0.8, expect=body, label="close"),
+        MoveLinear(Pose(np.r_[grasp.pos[:2], TABLE_TOP_Z + lift_to], grasp.quat), speed=0.08, label="lift",
+                   contact_ok=(body,)),
+    ]
+
+
+# ---------------------------------------------------------------------------- the task
+
+# Variations: cube half-sizes within robosuite's [0.020, 0.022] m and robosuite wood textures.
+LIFT_VARIATIONS = [
+    {"half_size": (0.021, 0.021, 0.021), "texture": "WoodRed", "rgba": (1, 0, 0, 1)},  # robosuite's look
+    {"half_size": (0.020, 0.020, 0.020), "texture": "WoodGreen", "rgba": (0, 1, 0, 1)},
+    {"half_size": (0.022, 0.022, 0.022), "texture": "WoodBlue", "rgba": (0, 0, 1, 1)},
+    {"half_size": (0.022, 0.020, 0.021), "texture": "WoodLight", "rgba": (1, 1, 0, 1)},
+    {"half_size": (0.020, 0.022, 0.020), "texture": "WoodDark", "rgba": (1, 0, 1, 1)},
+]
+
+
+@register
+class Lift(Task):
+    """robosuite Lift (see the module docstring for the mirrored source)."""
+
+    name = "lift"
+    origin = "robosuite"
+    description = "lift the cube: success when the cube's centre is more than 4 cm above the table top"
+    variations = LIFT_VARIATIONS
+    objects = ("cube_main",)
+
+    X_RANGE = (-0.03, 0.03)  # robosuite Lift: UniformRandomSampler x_range
+    Y_RANGE = (-0.03, 0.03)  # y_range
+    Z_OFFSET = 0.01  # z_offset
+    SUCCESS_MARGIN = 0.04  # Lift._check_success: table_height + 0.04
+
+    def _cube(self, variation: int):
+        p = self.params(variation)
+        return rs_box("cube", p["half_size"], p["rgba"], p["texture"])
+
+    def mjcf(self, variation: int) -> str:
+        return rs_snippet(self._cube(variation))
+
+    def reset(self, sim, rng: np.random.Generator) -> None:
+        half_z = self.params(sim.scene.variation)["half_size"][2]
+        # UniformRandomSampler.sample: x, y, then the quaternion (rotation=None: yaw in [0, 2 pi)).
+        x = rng.uniform(*self.X_RANGE)
+        y = rng.uniform(*self.Y_RANGE)
+        yaw = rng.uniform(0.0, 2 * np.pi)
+        z = TABLE_TOP_Z + self.Z_OFFSET + half_z  # object_z = z_offset + ref_z - bottom_offset
+        sim.set_free_body("cube_joint0", (x, y, z), yaw_quat(yaw))
+
+    def success(self, sim) -> bool:
+        # Lift._check_success: cube_height > table_height + 0.04
+        return bool(sim.body_pos("cube_main")[2] > TABLE_TOP_Z + self.SUCCESS_MARGIN)
+
+    def plan(self, sim) -> list:
+        return pick_steps(sim, "cube_main", lift_to=0.15) + [Pause(0.5, label="hold")]
