@@ -51,6 +51,15 @@ class Sim:
         """Let objects come to rest under the current commands."""
         mujoco.mj_step(self.model, self.data, nstep=int(round(seconds / self.model.opt.timestep)))
 
+    def refresh(self) -> None:
+        """Recompute poses (kinematics, cameras, lights) from the current qpos.
+
+        After `mj_step`, MuJoCo's derived quantities describe the state *before* the last
+        integration step; recording calls this first, so a recorded frame is exactly what
+        `set_state` + render of the stored state reproduces."""
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+
     # ------------------------------------------------------------------ readings
     @property
     def time(self) -> float:

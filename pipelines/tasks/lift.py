@@ -63,6 +63,19 @@ def rs_box(name: str, half_size, rgba, texture: str):
     )
 
 
+def hide_collision_geoms(body: ET.Element) -> ET.Element:
+    """Make robosuite's collision-only geoms (group 0, with a group-1 visual twin) transparent.
+
+    Our renderer shows group 0 (task geoms are visible there); robosuite objects keep their
+    collision geoms in group 0 because robosuite's compiler takes inertia from group 0 only, so they
+    stay there, colliding and massive, but fully transparent."""
+    for g in body.iter("geom"):
+        if g.get("group", "0") == "0":
+            g.set("rgba", "0 0 0 0")
+            g.attrib.pop("material", None)
+    return body
+
+
 def rs_snippet(*objs, extra_assets: str = "", extra_bodies: str = "") -> str:
     """A `<mujoco>` snippet holding robosuite objects' assets and bodies (absolute asset paths)."""
     root = ET.Element("mujoco")
@@ -71,7 +84,7 @@ def rs_snippet(*objs, extra_assets: str = "", extra_bodies: str = "") -> str:
     for obj in objs:
         for child in obj.asset:
             asset.append(child)
-        world.append(obj.get_obj())
+        world.append(hide_collision_geoms(obj.get_obj()))
     if extra_assets:
         for child in ET.fromstring(f"<asset>{extra_assets}</asset>"):
             asset.append(child)

@@ -1,0 +1,292 @@
+"""The `djepa` command line: a thin typer app over the pipelines.
+
+Every command that produces figures takes `--json` and then prints one JSON object on stdout
+(progress goes to stderr). Errors in the user's input exit with status 2 and one clear line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Optional
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import typer  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+app = typer.Typer(
+    help="Demo-JEPA toolkit: paired cross-embodiment robot datasets, and one-shot imitation by latent planning.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+data_app = typer.Typer(help="Make, inspect, render and view datasets (Zarr episode stores).", no_args_is_help=True)
+train_app = typer.Typer(help="Train the Demo-JEPA models (encoder, world model, Dreamer Predictor). Not built yet.")
+eval_app = typer.Typer(help="Evaluate predictors and closed-loop imitation. Not built yet.")
+app.add_typer(data_app, name="data")
+app.add_typer(train_app, name="train")
+app.add_typer(eval_app, name="eval")
+
+err = Console(stderr=True)
+out = Console()
+
+
+def fail(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(2)
+
+
+def emit_json(obj) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+# ---------------------------------------------------------------------- listings
+@app.command()
+def robots(as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")):
+    """List the robot arms with their DoF and gripper."""
+    from pipelines.robots import ROBOTS
+
+    rows = [{"name": r.name, "model": r.model, "dof": r.dof, "gripper": r.gripper} for r in ROBOTS.values()]
+    if as_json:
+        return emit_json(rows)
+    table = Table("robot", "dof", "gripper", "robosuite model")
+    for r in rows:
+        table.add_row(r["name"], str(r["dof"]), r["gripper"], r["model"])
+    out.print(table)
+
+
+@app.command()
+def tasks(as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")):
+    """List the tasks with their variations and success conditions."""
+    from pipelines.tasks import all_tasks
+
+    rows = [t.describe() for t in all_tasks().values()]
+    if as_json:
+        return emit_json(rows)
+    table = Table("task", "origin", "variations", "success when")
+    for r in rows:
+        table.add_row(r["name"], r["origin"], str(r["variations"]), r["success"])
+    out.print(table)
+
+
+# ---------------------------------------------------------------------- data
+def _camera(size: int, fovy: Optional[float] = None):
+    from pipelines.camera import CameraSpec
+
+    try:
+        cam = CameraSpec(width=size, height=size)
+        return cam if fovy is None else CameraSpec(width=size, height=size, fovy=fovy)
+    except ValueError as e:
+        fail(str(e))
+
+
+@data_app.command("generate")
+def data_generate(
+    out_path: Path = typer.Option(..., "--out", "-o", help="Output store (a .zarr directory)."),
+    robot: str = typer.Option("panda", help="Arm that performs the demonstrations (see `djepa robots`)."),
+    task: list[str] = typer.Option(["pick_and_lift"], "--task", "-t", help="Task name; repeat for several (see `djepa tasks`)."),
+    episodes: int = typer.Option(4, "--episodes", "-n", help="Successful episodes per task."),
+    variation: Optional[list[int]] = typer.Option(None, "--variation", help="Restrict to these variation ids (default: cycle through all)."),
+    seed: int = typer.Option(0, help="First scene seed; scenes use seed, seed+1, ..."),
+    fps: int = typer.Option(5, help="Recorded frames per second (must divide the 20 Hz control rate)."),
+    size: int = typer.Option(128, help="Image width and height in pixels."),
+    camera_jitter: float = typer.Option(0.0, help="Per-episode camera pose jitter (1.0 = about 3 cm / 3 deg)."),
+    timing_random: bool = typer.Option(False, "--timing-random", help="Randomise speed and insert pauses (independent demos)."),
+    workers: int = typer.Option(1, "--workers", "-w", help="Local worker processes."),
+    ray: Optional[str] = typer.Option(None, "--ray", help="Run on a Ray cluster at ADDRESS ('local' starts one here)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a store written with a different config."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+):
+    """Generate successful planner demonstrations into a Zarr episode store (resumable)."""
+    from pipelines.generate import GenerateConfig, generate
+
+    cfg = GenerateConfig(robot=robot, tasks=list(task), episodes=episodes, variations=variation or None, seed0=seed,
+                         fps=fps, camera=_camera(size), camera_jitter=camera_jitter, timing_random=timing_random)
+    try:
+        cfg.validate()
+        _check_writable(out_path)
+    except ValueError as e:
+        fail(str(e))
+    from pipelines.store import StoreError
+
+    with _progress("generating") as bar:
+        job = bar.add_task("episodes", total=episodes * len(task))
+
+        def on_event(ev):
+            rate = ev["frames"] / max(ev["elapsed"], 1e-9)
+            bar.update(job, completed=ev["written"], total=ev["requested"],
+                       description=f"episodes  ok {ev['written']}/{ev['attempts']} tried  {rate:.1f} frames/s")
+
+        try:
+            summary = generate(cfg, str(out_path), workers=workers, ray_address=ray, overwrite=overwrite, progress=on_event)
+        except (StoreError, ValueError) as e:
+            fail(str(e))
+    result = summary.to_dict()
+    if as_json:
+        return emit_json(result)
+    err.print(f"wrote {sum(summary.written.values())} episodes ({summary.frames_written} frames) to {out_path} "
+              f"in {summary.wall_s:.1f} s; failures: {summary.failures or 'none'}")
+    if not result["complete"]:
+        err.print("[yellow]warning:[/] not every task reached the requested number of episodes")
+
+
+@data_app.command("inspect")
+def data_inspect(
+    store: Path = typer.Argument(..., help="A .zarr episode store."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Robot, fps, resolution, episode/frame counts, per-task counts and keys; detects damage."""
+    from pipelines.store import EpisodeStore, StoreError
+
+    try:
+        s = EpisodeStore.open(str(store), mode="r")
+    except (StoreError, ValueError, FileNotFoundError) as e:
+        fail(str(e))
+    summary = s.summary()
+    problems = s.verify()
+    summary["healthy"] = not problems
+    summary["problems"] = problems
+    if as_json:
+        emit_json(summary)
+    else:
+        table = Table("field", "value")
+        for k in ("path", "robot", "fps", "resolution", "episodes", "frames"):
+            table.add_row(k, str(summary.get(k)))
+        table.add_row("keys", ", ".join(summary["keys"]))
+        for t, v in summary["tasks"].items():
+            table.add_row(f"task {t}", f"{v['episodes']} episodes, success {v['success']:.0%}")
+        out.print(table)
+        for p in problems:
+            err.print(f"[bold red]damaged:[/] {p}")
+    if problems:
+        raise typer.Exit(1)
+
+
+@data_app.command("video")
+def data_video(
+    store: Path = typer.Argument(..., help="A .zarr episode store."),
+    episode: int = typer.Option(0, "--episode", "-e", help="Episode index."),
+    out_dir: Path = typer.Option(Path("."), "--out", "-o", help="Directory for the mp4 and the PNG."),
+    key: str = typer.Option("rgb", help="Image key (e.g. rgb_256 after `djepa data render`)."),
+):
+    """Write an H.264 mp4 (plays in browsers) and a PNG contact sheet of one episode."""
+    from pipelines.store import EpisodeStore, StoreError
+    from pipelines.video import contact_sheet, write_mp4
+
+    try:
+        s = EpisodeStore.open(str(store), mode="r")
+        if not 0 <= episode < s.n_episodes:
+            fail(f"episode must be in 0..{s.n_episodes - 1}, got {episode}")
+        if key not in s.keys:
+            fail(f"no image key {key!r}; keys: {', '.join(s.keys)}")
+        sl = s.episode_slice(episode)
+        frames = s.frames(key, sl.start, sl.stop)
+    except (StoreError, ValueError) as e:
+        fail(str(e))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = out_dir / f"{store.stem}_ep{episode:04d}"
+    mp4 = write_mp4(f"{stem}.mp4", frames, fps=float(s.attrs.get("fps", 5)))
+    png = contact_sheet(f"{stem}.png", frames)
+    emit_json({"mp4": str(mp4), "png": str(png), "frames": len(frames)})
+
+
+@data_app.command("render")
+def data_render(
+    store: Path = typer.Argument(..., help="A .zarr episode store."),
+    size: int = typer.Option(256, help="New image width and height (px)."),
+    fovy: Optional[float] = typer.Option(None, help="New vertical field of view (deg); default: the store's."),
+    key: Optional[str] = typer.Option(None, help="Destination key (default rgb_<size>)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Re-render a store's frames from the stored MuJoCo states at another resolution (no re-planning)."""
+    from pipelines.camera import CameraSpec
+    from pipelines.rerender import render_store
+    from pipelines.store import EpisodeStore, StoreError
+
+    try:
+        s = EpisodeStore.open(str(store), mode="r")
+        camera = None
+        if fovy is not None:
+            base = CameraSpec.from_attrs(s.attrs["camera"])
+            camera = CameraSpec(**{**base.__dict__, "fovy": fovy})
+        _camera(size)
+    except (StoreError, ValueError) as e:
+        fail(str(e))
+    with _progress("rendering") as bar:
+        job = bar.add_task("episodes", total=s.n_episodes)
+        result = render_store(str(store), size=size, camera=camera, key=key,
+                              progress=lambda ev: bar.update(job, completed=ev["episode"]))
+    if as_json:
+        return emit_json(result)
+    err.print(f"rendered {result['frames']} frames into {result['key']} at {result['frames_per_s']:.1f} frames/s")
+
+
+# ---------------------------------------------------------------------- quick start
+@app.command()
+def quickstart(
+    out_dir: Path = typer.Option(Path("runs/quickstart"), "--out", "-o", help="Where stores, videos and the report go."),
+    episodes: int = typer.Option(2, help="Episodes per task."),
+    workers: int = typer.Option(2, help="Worker processes."),
+):
+    """Run the main job on small built-in defaults: a small Panda dataset of a few tasks and its videos."""
+    from pipelines.generate import GenerateConfig, generate
+    from pipelines.store import EpisodeStore
+    from pipelines.video import contact_sheet, write_mp4
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tasks_ = ["pick_and_lift", "push_button", "close_drawer"]
+    cfg = GenerateConfig(robot="panda", tasks=tasks_, episodes=episodes)
+    store_path = out_dir / "panda.zarr"
+    with _progress("quickstart") as bar:
+        job = bar.add_task("episodes", total=episodes * len(tasks_))
+        summary = generate(cfg, str(store_path), workers=workers,
+                           progress=lambda ev: bar.update(job, completed=ev["written"]))
+    s = EpisodeStore.open(str(store_path), mode="r")
+    videos = []
+    for ep in range(s.n_episodes):
+        sl = s.episode_slice(ep)
+        frames = s.frames("rgb", sl.start, sl.stop)
+        stem = out_dir / f"episode_{ep:03d}"
+        videos.append({"mp4": str(write_mp4(f"{stem}.mp4", frames, fps=float(s.attrs["fps"]))),
+                       "png": str(contact_sheet(f"{stem}.png", frames))})
+    result = {"generate": summary.to_dict(), "store": s.summary(), "videos": videos}
+    (out_dir / "summary.json").write_text(json.dumps(result, indent=2, default=_json_default))
+    emit_json(result)
+
+
+# ---------------------------------------------------------------------- helpers
+def _progress(label: str):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn(f"[bold]{label}[/]"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.description}"), TimeElapsedColumn(), console=err, transient=False)
+
+
+def _check_writable(path: Path) -> None:
+    parent = path.resolve().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f"output path {path} is not writable")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

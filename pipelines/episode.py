@@ -1,0 +1,165 @@
+"""One demonstration: build the scene `(task, variation, seed)`, plan, execute and record it.
+
+Recording happens at `fps` (default 5) while control runs at 20 Hz; only recorded frames are
+rendered. Per recorded frame: `rgb`, `state` and `action` (DESIGN.md conventions), `joint_pos`,
+`eef_pose` (TCP position + quaternion wxyz), `gripper`, `object_pose` and the flattened MuJoCo
+`sim_state` (for exact replay and re-rendering).
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipelines.actions import actions_from_states
+from pipelines.camera import CameraSpec
+from pipelines.planner.execute import Timing, run_plan
+from pipelines.render import FrameRenderer, apply_camera
+from pipelines.scene import Scene, build_scene
+from pipelines.sim import CONTROL_HZ, Sim
+from pipelines.tasks import get_task
+
+SETTLE_S = 0.3  # s of physics after placing objects, before the first frame
+TAIL_S = 0.4  # s recorded after the plan ends, so the final state is at rest
+
+
+def check_fps(fps: int) -> int:
+    """Recorded frame rates must divide the control rate."""
+    if not isinstance(fps, (int, np.integer)) or fps <= 0 or CONTROL_HZ % fps:
+        valid = [f for f in range(1, CONTROL_HZ + 1) if CONTROL_HZ % f == 0]
+        raise ValueError(f"fps must divide the {CONTROL_HZ} Hz control rate: one of {valid}, got {fps!r}")
+    return int(fps)
+
+
+def scene_id(task: str, variation: int, seed: int) -> str:
+    return f"{task}/v{variation}/s{seed}"
+
+
+def scene_rng(task: str, variation: int, seed: int, stream: int) -> np.random.Generator:
+    """Random stream `stream` of a scene, independent of the robot (0 objects, 1 camera, 2 planner)."""
+    return np.random.default_rng([seed, variation, zlib.crc32(task.encode()), stream])
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """What to record. `timing_random` turns on speed scaling and pauses (independent demos)."""
+
+    robot: str
+    task: str
+    variation: int
+    seed: int
+    fps: int = 5
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    camera_jitter: float = 0.0
+    timing_random: bool = False
+    max_seconds: float = 40.0
+
+
+@dataclass
+class EpisodeResult:
+    spec: EpisodeSpec
+    success: bool
+    reason: str
+    data: dict[str, np.ndarray] | None
+    seconds_simulated: float = 0.0
+    frames: int = 0
+
+
+class SceneCache:
+    """Compiled scenes and renderers per `(robot, task, variation, size)`, reused across seeds."""
+
+    def __init__(self):
+        self._scenes: dict[tuple, Scene] = {}
+        self._renderers: dict[tuple, FrameRenderer] = {}
+
+    def scene(self, robot: str, task: str, variation: int) -> Scene:
+        key = (robot, task, variation)
+        if key not in self._scenes:
+            self._scenes[key] = build_scene(robot, task, variation)
+        return self._scenes[key]
+
+    def renderer(self, scene: Scene, width: int, height: int) -> FrameRenderer:
+        key = (scene.robot.name, scene.task_name, scene.variation, width, height)
+        if key not in self._renderers:
+            self._renderers[key] = FrameRenderer(scene.model, scene.camera, width, height)
+        return self._renderers[key]
+
+
+def reset_scene(sim: Sim, task, variation: int, seed: int) -> None:
+    """Arm at home, objects from the scene's seed, physics settled."""
+    sim.reset_home()
+    task.reset(sim, scene_rng(task.name, variation, seed, 0))
+    sim.settle(SETTLE_S)
+
+
+class Recorder:
+    """Collects the recorded frames of an episode (every `every`-th control period)."""
+
+    def __init__(self, sim: Sim, renderer: FrameRenderer | None, objects: tuple[str, ...], every: int):
+        self.sim, self.renderer, self.objects, self.every = sim, renderer, objects, every
+        self.ticks = 0
+        self.frames: dict[str, list] = {k: [] for k in
+                                         ("rgb", "state", "joint_pos", "eef_pose", "gripper", "object_pose", "sim_state")}
+
+    def record(self) -> None:
+        sim, f = self.sim, self.frames
+        sim.refresh()
+        if self.renderer is not None:
+            f["rgb"].append(self.renderer.render(sim.data).copy())
+        f["state"].append(sim.state())
+        f["joint_pos"].append(sim.arm_q())
+        f["eef_pose"].append(sim.eef_pose())
+        f["gripper"].append(sim.gripper_fraction())
+        f["object_pose"].append(sim.body_poses(list(self.objects)) if self.objects else np.zeros((0, 7)))
+        f["sim_state"].append(sim.get_state())
+
+    def on_control(self, sim: Sim) -> None:
+        self.ticks += 1
+        if self.ticks % self.every == 0:
+            self.record()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.asarray(v) for k, v in self.frames.items() if len(v)}
+        out["state"] = out["state"].astype(np.float32)
+        out["action"] = actions_from_states(out["state"]).astype(np.float32)
+        for k in ("joint_pos", "eef_pose", "gripper", "object_pose"):
+            out[k] = out[k].astype(np.float32)
+        return out
+
+
+def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> EpisodeResult:
+    """Plan and execute one demonstration, recording it; failures come back with a reason."""
+    cache = cache or SceneCache()
+    task = get_task(spec.task)
+    scene = cache.scene(spec.robot, spec.task, spec.variation)
+    sim = Sim(scene)
+    reset_scene(sim, task, spec.variation, spec.seed)
+    camera = spec.camera.jittered(scene_rng(spec.task, spec.variation, spec.seed, 1), spec.camera_jitter)
+    apply_camera(scene.model, sim.data, scene.camera, camera)
+    renderer = cache.renderer(scene, camera.width, camera.height) if render else None
+    if task.success(sim):
+        return EpisodeResult(spec, False, "success_at_start", None)
+
+    recorder = Recorder(sim, renderer, task.objects, CONTROL_HZ // spec.fps)
+    recorder.record()
+    plan_rng = scene_rng(spec.task, spec.variation, spec.seed, 2)
+    timing = Timing.randomized(plan_rng) if spec.timing_random else Timing()
+    t0 = sim.time
+    try:
+        steps = task.plan(sim)
+    except Exception as e:  # a plan that cannot be built for this scene is a failed episode
+        return EpisodeResult(spec, False, f"plan_error:{type(e).__name__}:{e}", None)
+    result = run_plan(sim, steps, rng=plan_rng, timing=timing, on_control=recorder.on_control,
+                      max_seconds=spec.max_seconds)
+    if not result.ok:
+        return EpisodeResult(spec, False, result.reason, None, sim.time - t0)
+    for _ in range(int(TAIL_S * CONTROL_HZ)):
+        sim.step()
+        recorder.on_control(sim)
+    if not task.success(sim):
+        return EpisodeResult(spec, False, "task_not_solved", None, sim.time - t0)
+    data = recorder.arrays()
+    data["camera_pose"] = np.tile(np.concatenate([camera.position(), camera.quat_wxyz()]), (len(data["state"]), 1)).astype(np.float32)
+    return EpisodeResult(spec, True, "", data, sim.time - t0, len(data["state"]))

@@ -1,0 +1,311 @@
+"""The data-generation stage: successful planner demonstrations of a task suite -> one episode store.
+
+Work is one scene `(task, variation, seed)` at a time. Scenes are enumerated in a fixed order
+(per task: seeds `seed0, seed0+1, ...`, variations cycling), run by local processes or Ray tasks,
+and committed to the store *in that order* by this (single-writer) process, one episode at a time.
+So the same command always writes the same episodes, whatever the number of workers, and a rerun
+skips every scene already committed (resume without duplicates). Failed scenes are counted with
+their reason and replaced by the next seed, up to `max_attempts_factor` x the episodes requested.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter, defaultdict
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field
+import multiprocessing as mp
+
+import numpy as np
+
+from pipelines.camera import CameraSpec
+from pipelines.episode import EpisodeResult, EpisodeSpec, SceneCache, check_fps, record_episode, scene_id
+from pipelines.robots import get_robot
+from pipelines.tasks import get_task
+
+FORMAT_VERSION = 1
+
+
+@dataclass
+class GenerateConfig:
+    """Everything that defines a generated store (the part that must match to resume is `identity`)."""
+
+    robot: str = "panda"
+    tasks: list[str] = field(default_factory=lambda: ["pick_and_lift"])
+    episodes: int = 4  # successful episodes per task
+    variations: list[int] | None = None  # None = all variations of each task, cycling
+    seed0: int = 0
+    fps: int = 5
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    camera_jitter: float = 0.0
+    timing_random: bool = False
+    max_attempts_factor: float = 3.0
+
+    def validate(self) -> None:
+        get_robot(self.robot)
+        check_fps(self.fps)
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if not self.tasks:
+            raise ValueError("at least one task is required")
+        for t in self.tasks:
+            task = get_task(t)
+            for v in self.variations or []:
+                task.check_variation(v)
+        if self.camera_jitter < 0:
+            raise ValueError(f"camera_jitter must be >= 0, got {self.camera_jitter}")
+
+    def identity(self) -> dict:
+        """The settings that change what a frame means; a store is only extended with equal ones."""
+        return {
+            "robot": self.robot,
+            "fps": self.fps,
+            "camera": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.camera).items()},
+            "camera_jitter": self.camera_jitter,
+            "timing_random": self.timing_random,
+            "format_version": FORMAT_VERSION,
+        }
+
+    def spec(self, task: str, variation: int, seed: int) -> EpisodeSpec:
+        return EpisodeSpec(self.robot, task, variation, seed, self.fps, self.camera, self.camera_jitter,
+                           self.timing_random)
+
+    def candidates(self, task: str):
+        """Scenes of `task` in commit order: (variation, seed) for seed0, seed0 + 1, ..."""
+        variations = self.variations or list(range(get_task(task).n_variations))
+        limit = int(np.ceil(self.episodes * self.max_attempts_factor)) + 2
+        for i in range(limit):
+            yield variations[i % len(variations)], self.seed0 + i
+
+
+def package_versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("demo-jepa", "mujoco", "robosuite", "mink", "ompl", "zarr", "numpy"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def store_attrs(cfg: GenerateConfig) -> dict:
+    return {
+        "format": "djepa-episodes",
+        "version": FORMAT_VERSION,
+        "robot": cfg.robot,
+        "gripper": get_robot(cfg.robot).gripper,
+        "fps": cfg.fps,
+        "control_hz": 20,
+        "camera": cfg.camera.to_attrs(),
+        "config": cfg.identity(),
+        "packages": package_versions(),
+        "conventions": {
+            "frame": "world, metres",
+            "orientation": "quaternion wxyz (MuJoCo order) in eef_pose/object_pose; extrinsic xyz Euler in state",
+            "state": "[x, y, z, roll, pitch, yaw, gripper], gripper 0 open .. 1 closed",
+            "action": "[dxyz, rpy(R_{k+1} R_k^T), dgripper] between consecutive recorded frames; last frame 0",
+        },
+    }
+
+
+# ---------------------------------------------------------------------- workers
+_CACHE: SceneCache | None = None
+
+
+def _worker_init() -> None:
+    global _CACHE
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    _CACHE = SceneCache()
+
+
+def run_one(spec: EpisodeSpec) -> EpisodeResult:
+    """Entry point of a worker process (also used in-process and by Ray)."""
+    global _CACHE
+    if _CACHE is None:
+        _worker_init()
+    return record_episode(spec, _CACHE)
+
+
+class _SerialPool:
+    """Runs work in this process; quacks like an executor."""
+
+    def submit(self, fn, *args) -> Future:
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args))
+        except BaseException as e:  # noqa: BLE001 - surfaced through the future
+            f.set_exception(e)
+        return f
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+class _RayPool:
+    """Ray tasks behind the same submit/Future interface."""
+
+    def __init__(self, address: str | None):
+        import ray
+
+        self.ray = ray
+        if not ray.is_initialized():
+            ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
+        self.remote = ray.remote(run_one)
+
+    def submit(self, fn, *args) -> Future:
+        return self.remote.remote(*args).future()
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+def _make_pool(workers: int, ray_address: str | None):
+    if ray_address is not None:
+        return _RayPool(ray_address if ray_address != "local" else None)
+    if workers <= 1:
+        return _SerialPool()
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+
+
+# ---------------------------------------------------------------------- the stage
+@dataclass
+class GenerateSummary:
+    store: str
+    robot: str
+    requested: dict[str, int]
+    written: dict[str, int]
+    existing: dict[str, int]
+    failures: dict[str, dict[str, int]]
+    attempts: int
+    frames_written: int
+    wall_s: float
+    workers: int
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["episodes_per_min"] = sum(self.written.values()) / max(self.wall_s, 1e-9) * 60
+        d["frames_per_s"] = self.frames_written / max(self.wall_s, 1e-9)
+        d["complete"] = all(self.existing[t] + self.written[t] >= self.requested[t] for t in self.requested)
+        return d
+
+
+def generate(
+    cfg: GenerateConfig,
+    out: str,
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
+    overwrite: bool = False,
+    progress=None,
+) -> GenerateSummary:
+    """Generate `cfg.episodes` successful episodes per task into the store at `out`.
+
+    `progress(event: dict)` is called after every finished scene with running counts.
+    """
+    from pipelines.store import EpisodeStore
+
+    cfg.validate()
+    store = EpisodeStore.create(out, store_attrs(cfg), overwrite=overwrite)
+    meta = store.meta_table()
+    done_ids = set(store.scene_ids())
+    existing = Counter(str(t) for t in meta.get("task", [])) if store.n_episodes else Counter()
+    need = {t: max(0, cfg.episodes - existing[t]) for t in cfg.tasks}
+
+    # Candidate queue per task, in commit order, skipping committed scenes.
+    queues = {t: [(v, s) for v, s in cfg.candidates(t) if scene_id(t, v, s) not in done_ids] for t in cfg.tasks}
+    order: list[tuple[str, int, int]] = []  # global commit order of submitted candidates
+    results: dict[int, EpisodeResult] = {}
+    inflight: dict[Future, int] = {}
+    pending = Counter()  # submitted, not yet committed, per task
+    written, failures = Counter(), defaultdict(Counter)
+    attempts = frames = 0
+    t_start = time.perf_counter()
+    pool = _make_pool(workers, ray_address)
+    cap = max(1, workers) * 2
+    commit_ptr = 0
+
+    def submit_more():
+        nonlocal attempts
+        progressed = True
+        while len(inflight) < cap and progressed:
+            progressed = False
+            for t in cfg.tasks:
+                if len(inflight) >= cap:
+                    break
+                if written[t] + pending[t] < need[t] and queues[t]:
+                    v, s = queues[t].pop(0)
+                    idx = len(order)
+                    order.append((t, v, s))
+                    inflight[pool.submit(run_one, cfg.spec(t, v, s))] = idx
+                    pending[t] += 1
+                    attempts += 1
+                    progressed = True
+
+    try:
+        submit_more()
+        while inflight:
+            done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+            for fut in done:
+                idx = inflight.pop(fut)
+                t, v, s = order[idx]
+                try:
+                    results[idx] = fut.result()
+                except BrokenProcessPool:
+                    raise
+                except Exception as e:  # a crashed episode is a failed scene, not a failed run
+                    results[idx] = EpisodeResult(cfg.spec(t, v, s), False, f"worker_error:{type(e).__name__}:{e}", None)
+            # Commit, in order, everything contiguous that has finished.
+            while commit_ptr in results:
+                r = results.pop(commit_ptr)
+                t = r.spec.task
+                pending[t] -= 1
+                if r.success and written[t] < need[t]:
+                    store.append_episode(r.data, _episode_meta(r))
+                    written[t] += 1
+                    frames += r.frames
+                elif not r.success:
+                    failures[t][r.reason.split(":")[0]] += 1
+                commit_ptr += 1
+                if progress:
+                    progress({"task": t, "success": r.success, "reason": r.reason, "written": sum(written.values()),
+                              "requested": sum(need.values()), "attempts": attempts, "frames": frames,
+                              "elapsed": time.perf_counter() - t_start})
+            submit_more()
+    except BrokenProcessPool:
+        # A worker died (killed, out of memory): lose only what was in flight, resume the rest.
+        pool.shutdown(wait=False, cancel_futures=True)
+        summary_partial = generate(cfg, out, workers=workers, ray_address=ray_address, overwrite=False,
+                                   progress=progress)
+        return summary_partial
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+    return GenerateSummary(
+        store=str(out),
+        robot=cfg.robot,
+        requested={t: cfg.episodes for t in cfg.tasks},
+        written=dict((t, written[t]) for t in cfg.tasks),
+        existing=dict((t, existing[t]) for t in cfg.tasks),
+        failures={t: dict(c) for t, c in failures.items()},
+        attempts=attempts,
+        frames_written=frames,
+        wall_s=time.perf_counter() - t_start,
+        workers=workers,
+    )
+
+
+def _episode_meta(r: EpisodeResult) -> dict:
+    s = r.spec
+    return {
+        "task": s.task,
+        "variation": s.variation,
+        "seed": s.seed,
+        "length": r.frames,
+        "success": True,
+        "scene_id": scene_id(s.task, s.variation, s.seed),
+        "duration_s": r.seconds_simulated,
+    }

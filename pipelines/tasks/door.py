@@ -1,0 +1,103 @@
+"""robosuite's Door: turn the handle and pull the door open.
+
+Mirrors `robosuite/environments/manipulation/door.py` (robosuite 1.5.2):
+
+- object (`Door._load_model`): `DoorObject(name="Door", friction=0.0, damping=0.1, lock=use_latch)`,
+  robosuite's own model (`objects/door_lock.xml`, or `objects/door.xml` without the latch): a frame
+  of two posts, a panel on a hinge (`Door_hinge`, range [0, 0.4] rad) and a lever handle on a
+  spring-loaded latch joint (`Door_latch_joint`, stiffness 1, range +-1.57 rad) whose latch tip
+  catches behind the frame post until the handle is turned;
+- placement (`UniformRandomSampler(x_range=[0.07, 0.09], y_range=[-0.01, 0.01],
+  rotation=(-pi/2 - 0.25, -pi/2), rotation_axis="z", reference_pos=table_offset)`, with
+  `table_offset = (-0.2, -0.35, 0.8)` and the robot base at x = -0.56): robosuite moves the door's
+  fixed root body (`model.body_pos/quat` in `Door._reset_internal`). We keep the same pose relative
+  to the robot base (our base is at x = -0.61, so the reference is (-0.25, -0.35, 0.8)) and make the
+  root body a mocap body, so that the seed sets its pose in the simulator state and one compiled
+  model serves every seed;
+- success (`Door._check_success`): `hinge_qpos > 0.3`.
+
+Variations: robosuite's `use_latch` (True is robosuite's default) and the panel's wood.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
+from pipelines.scene import TABLE_TOP_Z
+from pipelines.tasks import register
+from pipelines.tasks.base import Task, down_quat
+from pipelines.tasks.lift import hide_collision_geoms, rs_import, yaw_quat
+
+ROBOSUITE_BASE_X = -0.56  # robot base x in robosuite's Door (table length 0.8)
+OUR_BASE_X = -0.61  # robot base x in our scenes (table length 0.9)
+REFERENCE = np.array([-0.2 + (OUR_BASE_X - ROBOSUITE_BASE_X), -0.35, TABLE_TOP_Z])
+BOTTOM_OFFSET = -0.3  # DoorObject bottom_site z
+
+DOOR_VARIATIONS = [
+    {"latch": True, "panel": "MatDarkWood"},  # robosuite's default
+    {"latch": True, "panel": "MatLightWood"},
+    {"latch": False, "panel": "MatDarkWood"},
+    {"latch": False, "panel": "MatLightWood"},
+]
+
+
+@register
+class Door(Task):
+    """robosuite Door (see the module docstring for the mirrored source)."""
+
+    name = "door"
+    origin = "robosuite"
+    description = "open the door: success when the door hinge angle exceeds 0.3 rad"
+    variations = DOOR_VARIATIONS
+    objects = ("Door_main", "Door_door", "Door_latch")
+
+    X_RANGE = (0.07, 0.09)
+    Y_RANGE = (-0.01, 0.01)
+    ROTATION = (-np.pi / 2 - 0.25, -np.pi / 2)
+    SUCCESS_ANGLE = 0.3  # Door._check_success: hinge_qpos > 0.3
+
+    def mjcf(self, variation: int) -> str:
+        p = self.params(variation)
+        objects, _ = rs_import()
+        door = objects.DoorObject(name="Door", friction=0.0, damping=0.1, lock=p["latch"])
+        root = ET.Element("mujoco")
+        asset = ET.SubElement(root, "asset")
+        for child in door.asset:
+            asset.append(child)
+        body = hide_collision_geoms(door.get_obj())
+        body.set("mocap", "true")
+        # default pose: the middle of the sampling ranges
+        body.set("pos", " ".join(f"{v:g}" for v in self._pose(0.5, 0.5, 0.5)[0]))
+        body.set("quat", " ".join(f"{v:g}" for v in self._pose(0.5, 0.5, 0.5)[1]))
+        for g in body.iter("geom"):
+            if g.get("name") == "Door_panel_visual":
+                g.set("material", f"Door_{p['panel']}")
+        ET.SubElement(root, "worldbody").append(body)
+        return ET.tostring(root, encoding="unicode")
+
+    def _pose(self, ux: float, uy: float, ur: float):
+        x = REFERENCE[0] + self.X_RANGE[0] + ux * (self.X_RANGE[1] - self.X_RANGE[0])
+        y = REFERENCE[1] + self.Y_RANGE[0] + uy * (self.Y_RANGE[1] - self.Y_RANGE[0])
+        rot = self.ROTATION[0] + ur * (self.ROTATION[1] - self.ROTATION[0])
+        return np.array([x, y, REFERENCE[2] - BOTTOM_OFFSET]), yaw_quat(rot)
+
+    def reset(self, sim, rng: np.random.Generator) -> None:
+        # UniformRandomSampler.sample: x, y, then the rotation about z.
+        u = rng.uniform(0.0, 1.0, size=3)
+        pos, quat = self._pose(*u)
+        mid = sim.model.body_mocapid[sim.body_id("Door_main")]
+        sim.data.mocap_pos[mid] = pos
+        sim.data.mocap_quat[mid] = quat
+        sim.set_joint_value("Door_hinge", 0.0)
+        if self.params(sim.scene.variation)["latch"]:
+            sim.set_joint_value("Door_latch_joint", 0.0)
+
+    def success(self, sim) -> bool:
+        return bool(sim.joint_value("Door_hinge") > self.SUCCESS_ANGLE)
+
+    def plan(self, sim) -> list:
+        raise NotImplementedError

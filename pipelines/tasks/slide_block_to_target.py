@@ -1,0 +1,174 @@
+"""RLBench slide_block_to_target: push the block across the table into the target square.
+
+Scene: a cube (free body) and a flat target square painted on the table (visual only). Variations
+fix the block colour and the target position; the seed places the block (uniform position 12-22 cm
+from the target, uniform yaw). Success: the block's centre is within 3 cm (horizontally) of the
+target's centre.
+
+The plan pushes with the closed gripper: down behind the block, straight through it towards the
+target, then a closed-loop correction push from wherever the block ended up (a no-op when the first
+push was already accurate).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
+from pipelines.scene import TABLE_TOP_Z
+from pipelines.tasks import register
+from pipelines.tasks.base import Task, down_quat, rgba
+
+HALF = 0.02  # m, block half-size
+TARGET_HALF = 0.045  # m, half side of the target square
+SUCCESS_RADIUS = 0.03  # m
+PUSH_Z = TABLE_TOP_Z + 0.018  # TCP height while pushing (fingertips ~5 mm above the table)
+CORRECT_MIN = 0.012  # m, remaining error below which the correction push is skipped
+
+
+def geom(name: str, kind: str, size, pos=(0, 0, 0), *, material: str, phys: str = "", extra: str = "") -> str:
+    """A colliding geom (group 0, hidden; robosuite's inertia comes from group 0) and its visible twin
+    (group 1, no collisions)."""
+    common = f'type="{kind}" size="{" ".join(f"{v:g}" for v in size)}" pos="{" ".join(f"{v:g}" for v in pos)}" {extra}'
+    return (
+        f'<geom name="{name}" {common} group="0" rgba="0 0 0 0" {phys}/>'
+        f'<geom name="{name}_vis" {common} group="1" contype="0" conaffinity="0" material="{material}"/>'
+    )
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def quat_yaw(q) -> float:
+    w, x, y, z = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def finger_extent(sim, axis_tcp: np.ndarray, band: float = 0.02) -> float:
+    """How far the gripper's collision geoms reach from the TCP along `axis_tcp` (a unit vector in the
+    TCP frame), counting only geoms that come within `band` m of the TCP along the approach axis (the
+    fingers, not the hand above them). From the geoms' bounding boxes, at the current state."""
+    m, d = sim.model, sim.data
+    p, R = sim.tcp_pose()[0], sim.tcp_rotation()
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    best = 0.0
+    for g in sim.scene.gripper_geoms:
+        if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+            continue
+        aabb = m.geom_aabb[g]
+        corners = aabb[:3] + signs * aabb[3:]
+        local = (d.geom_xpos[g] + corners @ d.geom_xmat[g].reshape(3, 3).T - p) @ R
+        if local[:, 2].max() < -band:
+            continue
+        best = max(best, float(np.abs(local @ axis_tcp).max()))
+    return best
+
+
+@register
+class SlideBlockToTarget(Task):
+    name = "slide_block_to_target"
+    description = (
+        "slide the block into the target square: success when the block's centre is within 3 cm of "
+        "the target's centre"
+    )
+    variations = [
+        {"colour": "blue", "target": (0.10, 0.15)},
+        {"colour": "red", "target": (0.10, -0.15)},
+        {"colour": "yellow", "target": (-0.08, 0.18)},
+        {"colour": "purple", "target": (0.15, 0.00)},
+        {"colour": "orange", "target": (-0.08, -0.18)},
+    ]
+    objects = ("block", "slide_target")
+
+    def mjcf(self, variation: int) -> str:
+        p = self.params(variation)
+        tx, ty = p["target"]
+        phys = 'friction="1 0.005 0.0001" condim="4" mass="0.1"'
+        return f"""<mujoco>
+  <asset>
+    <material name="slide_block_mat" rgba="{rgba(p['colour'])}" specular="0.3" shininess="0.2"/>
+    <material name="slide_target_mat" rgba="{rgba('green')}" specular="0"/>
+  </asset>
+  <worldbody>
+    <body name="block" pos="-0.05 0 {TABLE_TOP_Z + HALF}">
+      <freejoint name="block_joint"/>
+      {geom("block_geom", "box", (HALF, HALF, HALF), material="slide_block_mat", phys=phys)}
+    </body>
+    <body name="slide_target" pos="{tx} {ty} {TABLE_TOP_Z}">
+      <geom name="slide_target_vis" type="box" size="{TARGET_HALF} {TARGET_HALF} 0.0005" pos="0 0 0.0005"
+            group="1" contype="0" conaffinity="0" material="slide_target_mat"/>
+      <site name="slide_target_site" pos="0 0 0" size="0.005" group="3"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+    def _target(self, sim) -> np.ndarray:
+        return np.asarray(self.params(sim.scene.variation)["target"], dtype=float)
+
+    def reset(self, sim, rng: np.random.Generator) -> None:
+        target = self._target(sim)
+        while True:
+            xy = np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.2, 0.2)])
+            if 0.12 <= np.linalg.norm(xy - target) <= 0.22:
+                break
+        sim.set_free_body("block_joint", (xy[0], xy[1], TABLE_TOP_Z + HALF), yaw_quat(rng.uniform(-np.pi, np.pi)))
+
+    def success(self, sim) -> bool:
+        return bool(np.linalg.norm(sim.body_pos("block")[:2] - self._target(sim)) <= SUCCESS_RADIUS)
+
+    def debug(self, sim) -> str:
+        return f"err={np.linalg.norm(sim.body_pos('block')[:2] - self._target(sim)) * 100:.1f}cm"
+
+    # ------------------------------------------------------------------ plan
+    def _push(self, sim, block_xy: np.ndarray, block_yaw: float):
+        """Start and end TCP poses of a push moving the block from `block_xy` onto the target."""
+        target = self._target(sim)
+        d = target - block_xy
+        dist = float(np.linalg.norm(d))
+        d = d / max(dist, 1e-9)
+        heading = float(np.arctan2(d[1], d[0]))
+        # The TCP y axis is world +x at yaw 0: yaw = heading pushes with the fingers' broad side.
+        yaw = (heading + np.pi / 2) % np.pi - np.pi / 2
+        quat = down_quat(sim, yaw)
+        rel = heading - block_yaw
+        reach = HALF * (abs(np.cos(rel)) + abs(np.sin(rel)))  # block extent along d
+        block_back = 0.5 * (reach + HALF)  # it turns face-on while pushed
+        finger = finger_extent(sim, np.array([0.0, 1.0, 0.0]))
+        start = block_xy - d * (reach + finger + 0.03)
+        end = target - d * (block_back + finger - 0.004)
+        return (Pose((start[0], start[1], PUSH_Z), quat), Pose((end[0], end[1], PUSH_Z), quat))
+
+    def plan(self, sim) -> list:
+        xy = sim.body_pos("block")[:2]
+        start, end = self._push(sim, xy, quat_yaw(sim.body_quat("block")))
+        memo: dict = {}
+
+        def correction(s):
+            if "start" not in memo:
+                bxy = s.body_pos("block")[:2]
+                if np.linalg.norm(bxy - self._target(s)) < CORRECT_MIN:
+                    here = Pose(*s.tcp_pose())
+                    memo["start"] = memo["end"] = here.offset(dz=0.06)
+                else:
+                    memo["start"], memo["end"] = self._push(s, bxy, quat_yaw(s.body_quat("block")))
+            return memo
+
+        def retreat(s):
+            p, q = s.tcp_pose()
+            back = p[:2] - (self._target(s) - p[:2]) / max(np.linalg.norm(self._target(s) - p[:2]), 1e-9) * 0.03
+            return Pose((back[0], back[1], PUSH_Z + 0.06), q)
+
+        return [
+            Grip(1.0, 0.4, label="close"),
+            MoveFree(start.offset(dz=0.08), label="above-start"),
+            MoveLinear(start, speed=0.06, label="descend"),
+            MoveLinear(end, speed=0.05, label="push", contact_ok=("block",)),
+            MoveLinear(retreat, speed=0.06, label="retreat", contact_ok=("block",)),
+            MoveFree(lambda s: correction(s)["start"].offset(dz=0.08), label="above-correction"),
+            MoveLinear(lambda s: correction(s)["start"], speed=0.06, label="descend-correction"),
+            MoveLinear(lambda s: correction(s)["end"], speed=0.04, label="push-correction", contact_ok=("block",)),
+            MoveLinear(lambda s: Pose(*s.tcp_pose()).offset(dz=0.06), speed=0.06, label="lift-off",
+                       contact_ok=("block",)),
+        ]
