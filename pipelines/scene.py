@@ -85,6 +85,8 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     arena = TableArena(table_full_size=TABLE_SIZE, table_offset=(0, 0, TABLE_TOP_Z))
     world.merge(arena)
     hidden = _tag_robosuite_collision_geoms(world)
+    if spec.gripper.startswith("Robotiq85"):
+        _close_robotiq85_linkage(world.root, gripper_model.naming_prefix)
     _merge_snippet(world, task.mjcf(variation))
     ET.SubElement(world.worldbody, "camera", name=CAMERA_NAME, pos="1 0 1.5", quat="1 0 0 0", fovy="45")
 
@@ -171,7 +173,7 @@ def _calibrate_gripper(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         data.qpos[scene.arm_qpos] = scene.home_qpos
         data.ctrl[scene.arm_act] = scene.home_qpos
         data.ctrl[scene.grip_act] = ctrl
-        mujoco.mj_step(model, data, nstep=int(1.0 / model.opt.timestep))
+        mujoco.mj_step(model, data, nstep=int(2.0 / model.opt.timestep))  # Jaco needs ~1.3 s
         result.append(data.qpos[scene.grip_qpos].copy())
     closed, opened = result
     return opened, closed
@@ -191,6 +193,52 @@ def _tag_robosuite_collision_geoms(world) -> list[str]:
                 geom.set("name", f"rs_collision_{k}")
             names.append(geom.get("name"))
     return names
+
+
+ROBOTIQ85_DRIVER_DAMPING = 2.0  # N m s/rad on the two driver joints: tau = kv / kp = 2 / 20 = 0.1 s
+ROBOTIQ85_DRIVER_ARMATURE = 0.01  # kg m^2: keeps timestep * damping small against the driver's inertia
+
+
+def _close_robotiq85_linkage(root: ET.Element, prefix: str) -> None:
+    """Make robosuite 1.5's Robotiq 2F-85 a working parallel gripper (edits the MJCF before compiling).
+
+    robosuite 1.5's model leaves both four-bar linkages open: the inner knuckle and the inner finger
+    are separate chains, tied only by a soft fixed tendon (`*_12_cpl`, stiffness 0.4, limited to
+    [-1, 1]) and there is no equality constraint and no contact exclusion. The pin where the inner
+    knuckle meets the inner finger is modelled as two overlapping collision meshes (11.5 mm deep at
+    qpos0), so the first contact impulse throws the fingers out of their joint ranges and they jam in
+    self-collision. Fix, as in robosuite <= 1.4 and MuJoCo Menagerie's robotiq_2f85:
+      * close each loop with a `connect` equality at the inner knuckle's distal pin (the linkage is a
+        parallelogram: that pin is the outer knuckle -> inner finger offset, (0, 0.0376, 0.043), in the
+        inner knuckle's frame; MuJoCo computes the inner-finger side from qpos0, where it holds);
+      * exclude contacts inside each pin (inner knuckle <-> inner finger);
+      * drop the two coupling tendons: with the loop closed their length is 5 q, so their limit would
+        stop the gripper at q = 0.2 and their spring fight the actuator;
+      * damp the driver joints: the fingers weigh ~50 g and kp = 20, so undamped they slam into the
+        joint limits in ~15 ms and bounce; with the damping closing/opening is a first-order lag.
+    """
+    for tendons in root.iter("tendon"):
+        for fixed in list(tendons):
+            if fixed.get("name", "").startswith(prefix) and fixed.get("name", "").endswith("_12_cpl"):
+                tendons.remove(fixed)
+    equality = root.find("equality")
+    if equality is None:
+        equality = ET.SubElement(root, "equality")
+    contact = root.find("contact")
+    if contact is None:
+        contact = ET.SubElement(root, "contact")
+    for side in ("left", "right"):
+        knuckle, finger = f"{prefix}{side}_inner_knuckle", f"{prefix}{side}_inner_finger"
+        ET.SubElement(
+            equality, "connect", name=f"{prefix}{side}_linkage", body1=knuckle, body2=finger,
+            anchor="0 0.0376 0.043", solref="0.005 1", solimp="0.95 0.99 0.001",
+        )
+        ET.SubElement(contact, "exclude", body1=knuckle, body2=finger)
+    drivers = {f"{prefix}finger_joint", f"{prefix}right_outer_knuckle_joint"}
+    for joint in root.iter("joint"):
+        if joint.get("name") in drivers:
+            joint.set("damping", str(ROBOTIQ85_DRIVER_DAMPING))
+            joint.set("armature", str(ROBOTIQ85_DRIVER_ARMATURE))
 
 
 def _merge_snippet(world, snippet: str) -> None:

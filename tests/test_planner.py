@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from conftest import InlineTask
 from pipelines.planner.execute import run_plan
@@ -42,15 +43,15 @@ def test_rrt_connect_finds_collision_free_path_around_wall(rng):
         assert kin.segment_free(q0, q1, resolution=0.01)
 
 
-def test_pick_and_lift_plan_executes_on_two_arms(cube_task, rng):
-    for robot in ("panda", "sawyer"):
-        sim = Sim(build_scene(robot, cube_task))
-        sim.reset_home()
-        sim.settle(0.3)
-        c = sim.body_pos("cube")
-        steps = [MoveFree(grasp_pose(sim, c + [0, 0, 0.1])), MoveLinear(grasp_pose(sim, c)),
-                 Grip(1.0, expect="cube"), MoveLinear(grasp_pose(sim, c + [0, 0, 0.15]))]
-        result = run_plan(sim, steps, rng=rng)
-        assert result.ok, (robot, result.reason)
-        assert sim.body_pos("cube")[2] > c[2] + 0.1
-        assert sim.is_grasping("cube")
+@pytest.mark.parametrize("robot", ["panda", "sawyer", "ur5e", "iiwa", "kinova3", "jaco"])
+def test_pick_and_lift_plan_executes_on_every_arm(robot, cube_task, rng):
+    sim = Sim(build_scene(robot, cube_task))
+    sim.reset_home()
+    sim.settle(0.3)
+    c = sim.body_pos("cube")
+    steps = [MoveFree(grasp_pose(sim, c + [0, 0, 0.1])), MoveLinear(grasp_pose(sim, c)),
+             Grip(1.0, expect="cube"), MoveLinear(grasp_pose(sim, c + [0, 0, 0.15]))]
+    result = run_plan(sim, steps, rng=rng)
+    assert result.ok, result.reason
+    assert sim.body_pos("cube")[2] > c[2] + 0.1
+    assert sim.is_grasping("cube")
