@@ -27,10 +27,10 @@ class CameraSpec:
         width, height: image size in pixels.
     """
 
-    lookat: tuple[float, float, float] = (-0.22, 0.0, 0.97)
-    distance: float = 2.1
-    azimuth: float = -40.0
-    elevation: float = 24.0
+    lookat: tuple[float, float, float] = (-0.2, 0.0, 1.02)
+    distance: float = 1.75
+    azimuth: float = -45.0
+    elevation: float = 25.0
     fovy: float = 45.0
     width: int = 128
     height: int = 128

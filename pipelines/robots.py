@@ -83,12 +83,17 @@ def get_robot(name: str) -> RobotSpec:
 
 
 def _robosuite_models(model_name: str):
-    """Import robosuite's model classes lazily (robosuite's import prints warnings)."""
-    import logging
+    """Import robosuite's model classes lazily.
 
-    with warnings.catch_warnings():
+    robosuite's import logs warnings about optional parts we do not use (private macro file,
+    robosuite_models, whole-body IK); its console handler binds `sys.stderr` at import, so it is
+    imported with stderr captured, which silences those messages for the process.
+    """
+    import contextlib
+    import io
+
+    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
-        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
         import robosuite.models.robots as robots
         from robosuite.models.bases import robot_base_factory
         from robosuite.models.grippers import gripper_factory

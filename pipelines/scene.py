@@ -64,7 +64,6 @@ class Scene:
 
 def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     """Compose and compile the scene of `task` (a `Task` or its name) for `robot`."""
-    import logging
     import warnings
 
     from pipelines.tasks import get_task
@@ -72,9 +71,11 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     spec = get_robot(robot) if isinstance(robot, str) else robot
     task = get_task(task) if isinstance(task, str) else task
     task.check_variation(variation)
+    from pipelines.robots import _robosuite_models
+
+    _robosuite_models(spec.model)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
         from robosuite.models import MujocoWorldBase
         from robosuite.models.arenas import TableArena
 

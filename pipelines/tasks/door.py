@@ -99,5 +99,66 @@ class Door(Task):
     def success(self, sim) -> bool:
         return bool(sim.joint_value("Door_hinge") > self.SUCCESS_ANGLE)
 
+    # ------------------------------------------------------------------ plan
+    GRASP_RADIUS = 0.10  # m from the latch axis along the lever (the lever ends at 0.15)
+    LATCH_TURN = 1.45  # rad the lever is turned (the latch tip clears the frame post beyond ~1.3)
+    OPEN_TO = 0.38  # rad of hinge opening pulled (limit 0.4; success beyond 0.3)
+    PRE_GRASP = 0.08  # m in front of the lever
+
+    def grasp_frame(self, sim) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position and rotation grasping the lever from the front: approach along the door's
+        inward normal, fingers closing across the lever's height."""
+        lid = sim.body_id("Door_latch")
+        R_l = sim.data.xmat[lid].reshape(3, 3)
+        p = sim.data.xpos[lid] + R_l @ np.array([self.GRASP_RADIUS, -0.10, 0.0])
+        n = -R_l[:, 1]  # outward door normal (towards the lever and the robot)
+        psi = np.arctan2(-n[0], n[1])
+        R0 = Rotation.from_quat(np.roll(down_quat(sim, 0.0), -1))
+        R = Rotation.from_euler("z", psi) * Rotation.from_euler("x", -np.pi / 2) * R0
+        return p, R.as_matrix()
+
     def plan(self, sim) -> list:
-        raise NotImplementedError
+        p0, R0 = self.grasp_frame(sim)
+        n = -sim.data.xmat[sim.body_id("Door_latch")].reshape(3, 3)[:, 1]
+        jl, jh = sim.data.joint("Door_hinge"), None
+        hinge = (sim.data.joint("Door_hinge").xanchor.copy(), sim.data.joint("Door_hinge").xaxis.copy())
+        latch = None
+        if self.params(sim.scene.variation)["latch"]:
+            j = sim.data.joint("Door_latch_joint")
+            latch = (j.xanchor.copy(), j.xaxis.copy())
+        del jl, jh
+
+        def pose(theta: float, phi: float, back: float = 0.0) -> Pose:
+            p, R = p0 + back * n, Rotation.from_matrix(R0)
+            if latch is not None and theta:
+                r = Rotation.from_rotvec(latch[1] * theta)
+                p, R = latch[0] + r.apply(p - latch[0]), r * R
+            if phi:
+                r = Rotation.from_rotvec(hinge[1] * phi)
+                p, R = hinge[0] + r.apply(p - hinge[0]), r * R
+            q = R.as_quat()
+            return Pose(p, (q[3], q[0], q[1], q[2]))
+
+        ok = ("Door_main",)
+        steps = [
+            Grip(0.0, 0.3, label="open"),
+            MoveFree(pose(0.0, 0.0, self.PRE_GRASP), label="pre-grasp"),
+            MoveLinear(pose(0.0, 0.0), speed=0.05, label="reach lever", contact_ok=ok),
+            Grip(1.0, 0.8, expect="Door_latch", label="grasp lever"),
+        ]
+        theta = 0.0
+        if latch is not None:
+            for theta in np.linspace(0.0, self.LATCH_TURN, 6)[1:]:
+                steps.append(MoveLinear(pose(theta, 0.0), speed=0.05, label="turn lever", contact_ok=ok))
+        for phi in np.linspace(0.0, self.OPEN_TO, 5)[1:]:
+            steps.append(MoveLinear(pose(theta, phi), speed=0.05, label="pull door", contact_ok=ok))
+        if latch is not None:
+            # let the lever back up while holding it, so releasing it does not jolt the door
+            steps.append(MoveLinear(pose(0.0, self.OPEN_TO), speed=0.05, label="lever back", contact_ok=ok))
+            theta = 0.0
+        steps += [
+            Grip(0.0, 0.6, label="release"),
+            MoveLinear(pose(theta, self.OPEN_TO, self.PRE_GRASP), speed=0.06, label="retreat", contact_ok=ok),
+            Pause(0.3),
+        ]
+        return steps

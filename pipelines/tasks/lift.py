@@ -94,6 +94,30 @@ def rs_snippet(*objs, extra_assets: str = "", extra_bodies: str = "") -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+def fmt(v) -> str:
+    return " ".join(f"{float(x):g}" for x in np.atleast_1d(v))
+
+
+def twin_geom(name: str, kind: str, size, pos=(0, 0, 0), *, material: str, phys: str = "",
+              quat=None, extra: str = "") -> str:
+    """A colliding, massive geom (group 0, transparent) and its visible twin (group 1, no contacts).
+
+    Works with either rendering convention (group 0 hidden, or shown): the collision geom is fully
+    transparent, the visual twin carries the material and has no mass (robosuite's compiler takes
+    inertia from group 0 only)."""
+    q = f' quat="{fmt(quat)}"' if quat is not None else ""
+    common = f'type="{kind}" size="{fmt(size)}" pos="{fmt(pos)}"{q} {extra}'
+    return (f'<geom name="{name}" {common} group="0" rgba="0 0 0 0" {phys}/>'
+            f'<geom name="{name}_vis" {common} group="1" contype="0" conaffinity="0" material="{material}"/>')
+
+
+def visual_geom(name: str, kind: str, size, pos=(0, 0, 0), *, material: str, quat=None) -> str:
+    """A purely visual geom (group 1, no contacts, no mass)."""
+    q = f' quat="{fmt(quat)}"' if quat is not None else ""
+    return (f'<geom name="{name}" type="{kind}" size="{fmt(size)}" pos="{fmt(pos)}"{q} group="1" '
+            f'contype="0" conaffinity="0" material="{material}"/>')
+
+
 def _geom_ids(model, names) -> set[int]:
     import mujoco
 
@@ -163,6 +187,34 @@ def quat_yaw(q) -> float:
     """Yaw (rad) of a wxyz quaternion about world z."""
     w, x, y, z = q
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def tip_offset(sim, closed: bool = True) -> float:
+    """How far (m) the gripper's colliding geoms reach beyond the TCP along its approach axis (the
+    fingertips), with the gripper closed (or open), from the arm's current configuration."""
+    import itertools
+
+    import mujoco
+
+    key = f"tip_offset_{'closed' if closed else 'open'}"
+    if key in sim.scene.info:
+        return sim.scene.info[key]
+    m, s = sim.model, sim.scene
+    d = mujoco.MjData(m)
+    d.qpos[:] = sim.data.qpos
+    d.qpos[s.grip_qpos] = s.info["grip_q_closed" if closed else "grip_q_open"]
+    mujoco.mj_kinematics(m, d)
+    tcp, axis = d.site_xpos[s.tcp_site], d.site_xmat[s.tcp_site].reshape(3, 3)[:, 2]
+    reach = 0.0
+    for g in s.gripper_geoms:
+        if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+            continue
+        c, h = m.geom_aabb[g][:3], m.geom_aabb[g][3:]
+        R = d.geom_xmat[g].reshape(3, 3)
+        for sign in itertools.product((-1, 1), repeat=3):
+            reach = max(reach, float((d.geom_xpos[g] + R @ (c + np.array(sign) * h) - tcp) @ axis))
+    s.info[key] = reach
+    return reach
 
 
 def pick_steps(sim, body: str, grasp_z_offset: float = 0.0, yaw_period: float = np.pi / 2,

@@ -4,6 +4,10 @@ Scene: a target cube and a distractor cube of another colour on the table, both 
 Variations fix the two colours and the cube size; the seed places both cubes (uniform position,
 uniform yaw, at least 10 cm apart). Success: the target cube is at least 10 cm above its resting
 height and held by the gripper.
+
+This module also holds the MJCF and geometry helpers shared by the tasks of this part of the suite
+(`slide_block_to_target`, `push_button`, `close_drawer`, `close_box`, `pick_up_cup`,
+`basketball_in_hoop`).
 """
 
 from __future__ import annotations
@@ -19,6 +23,9 @@ LIFT_HEIGHT = 0.10  # m above the resting height that counts as lifted
 X_RANGE = (-0.12, 0.12)
 Y_RANGE = (-0.18, 0.18)
 MIN_SEPARATION = 0.10  # m between the cube centres
+
+
+# ---------------------------------------------------------------------------- shared helpers
 
 
 def geom(name: str, kind: str, size, pos=(0, 0, 0), *, material: str, phys: str = "", extra: str = "") -> str:
@@ -40,6 +47,71 @@ def quat_yaw(q) -> float:
     """Yaw (rad) about world z of a wxyz quaternion."""
     w, x, y, z = q
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _hand_points(sim) -> np.ndarray:
+    """Surface points (N, 3) of the collision geoms that move rigidly with the TCP (the last arm link,
+    the gripper and its fingers at their current opening), in the TCP frame: mesh vertices for meshes,
+    bounding-box corners otherwise."""
+    import mujoco
+
+    m, d = sim.model, sim.data
+    root = int(m.jnt_bodyid[sim.scene.arm_joints[-1]])
+    bodies = set()
+    for b in range(m.nbody):
+        p = b
+        while p > 0 and p != root:
+            p = m.body_parentid[p]
+        if p == root:
+            bodies.add(b)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    p, R = sim.tcp_pose()[0], sim.tcp_rotation()
+    pts = []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] not in bodies or (m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0):
+            continue
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            mesh = m.geom_dataid[g]
+            local = m.mesh_vert[m.mesh_vertadr[mesh]: m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+        else:
+            aabb = m.geom_aabb[g]
+            local = aabb[:3] + signs * aabb[3:]
+        pts.append((d.geom_xpos[g] + local @ d.geom_xmat[g].reshape(3, 3).T - p) @ R)
+    return np.concatenate(pts)
+
+
+def hand_extent(sim, quat, direction, z_max: float = np.inf) -> float:
+    """How far the hand reaches ahead of the TCP along world `direction` (m) when the TCP has
+    orientation `quat` (wxyz), counting only parts at most `z_max` m above the TCP (the height band
+    of the object being pushed)."""
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = quat
+    R = Rotation.from_quat([x, y, z, w]).as_matrix()
+    world = _hand_points(sim) @ R.T
+    direction = np.asarray(direction, dtype=float)
+    direction = np.r_[direction, 0.0][:3] / np.linalg.norm(direction)
+    ahead = world[world[:, 2] <= z_max] @ direction
+    return float(max(ahead.max(initial=0.0), 0.0))
+
+
+def tip_depth(sim) -> float:
+    """How far the gripper reaches beyond the TCP along its approach axis (m)."""
+    return float(_hand_points(sim)[:, 2].max())
+
+
+def best_push_yaw(sim, heading: float, z_max: float = np.inf) -> tuple[float, np.ndarray, float]:
+    """Gripper yaw for pushing along world heading `heading` (rad) with the TCP's y axis (the fingers'
+    broad side; world +x at yaw 0) along the push: of the two such yaws the one whose hand sticks out
+    less ahead of the TCP. Returns `(yaw, quat, extent ahead)`."""
+    best = None
+    for yaw in (heading, heading + np.pi):
+        yaw = float((yaw + np.pi) % (2 * np.pi) - np.pi)
+        quat = down_quat(sim, yaw)
+        ext = hand_extent(sim, quat, (np.cos(heading), np.sin(heading)), z_max)
+        if best is None or ext < best[2] - 1e-3 or (abs(ext - best[2]) <= 1e-3 and abs(yaw) < abs(best[0])):
+            best = (yaw, quat, ext)
+    return best
 
 
 @register

@@ -25,6 +25,10 @@ TARGET_HALF = 0.045  # m, half side of the target square
 SUCCESS_RADIUS = 0.03  # m
 PUSH_Z = TABLE_TOP_Z + 0.018  # TCP height while pushing (fingertips ~5 mm above the table)
 CORRECT_MIN = 0.012  # m, remaining error below which the correction push is skipped
+# Push starts must stay where every arm reaches down to the table (the Panda's reach at table height
+# ends near x = 0.12); the seed rejects block positions whose push would start beyond START_X_MAX.
+START_X_MAX = 0.08
+START_BACK = 0.075  # m behind the block centre (conservative bound of the planned start)
 
 
 def geom(name: str, kind: str, size, pos=(0, 0, 0), *, material: str, phys: str = "", extra: str = "") -> str:
@@ -77,7 +81,7 @@ class SlideBlockToTarget(Task):
         {"colour": "blue", "target": (0.10, 0.15)},
         {"colour": "red", "target": (0.10, -0.15)},
         {"colour": "yellow", "target": (-0.08, 0.18)},
-        {"colour": "purple", "target": (0.15, 0.00)},
+        {"colour": "purple", "target": (0.10, 0.00)},
         {"colour": "orange", "target": (-0.08, -0.18)},
     ]
     objects = ("block", "slide_target")
@@ -111,7 +115,9 @@ class SlideBlockToTarget(Task):
         target = self._target(sim)
         while True:
             xy = np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.2, 0.2)])
-            if 0.12 <= np.linalg.norm(xy - target) <= 0.22:
+            dist = np.linalg.norm(xy - target)
+            start = xy - (target - xy) / max(dist, 1e-9) * START_BACK
+            if 0.12 <= dist <= 0.22 and -0.25 <= start[0] <= START_X_MAX and abs(start[1]) <= 0.26:
                 break
         sim.set_free_body("block_joint", (xy[0], xy[1], TABLE_TOP_Z + HALF), yaw_quat(rng.uniform(-np.pi, np.pi)))
 
@@ -148,11 +154,9 @@ class SlideBlockToTarget(Task):
         def correction(s):
             if "start" not in memo:
                 bxy = s.body_pos("block")[:2]
-                if np.linalg.norm(bxy - self._target(s)) < CORRECT_MIN:
-                    here = Pose(*s.tcp_pose())
-                    memo["start"] = memo["end"] = here.offset(dz=0.06)
-                else:
-                    memo["start"], memo["end"] = self._push(s, bxy, quat_yaw(s.body_quat("block")))
+                memo["start"], memo["end"] = self._push(s, bxy, quat_yaw(s.body_quat("block")))
+                if np.linalg.norm(bxy - self._target(s)) < CORRECT_MIN or memo["start"].pos[0] > START_X_MAX + 0.04:
+                    memo["start"] = memo["end"] = Pose(*s.tcp_pose())  # accurate enough, or out of reach
             return memo
 
         def retreat(s):

@@ -25,7 +25,7 @@ from pipelines.planner.plan import Grip, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task
-from pipelines.tasks.lift import (pick_steps, quat_yaw, rs_box, rs_check_grasp, rs_contact, rs_contact_geoms,
+from pipelines.tasks.lift import (pick_steps, rs_box, rs_check_grasp, rs_contact, rs_contact_geoms,
                                   rs_snippet, yaw_quat)
 
 A_HALF, B_HALF = 0.02, 0.025  # robosuite Stack: cubeA size 0.02, cubeB size 0.025 (half-sizes)
@@ -102,10 +102,11 @@ class Stack(Task):
         steps = pick_steps(sim, "cubeA_main", lift_to=0.14)
 
         def above_b(sim, dz):
-            pb = sim.body_pos("cubeB_main")
-            # keep the grasp yaw; aligning A with B's faces is not needed for a stable stack
-            _, quat = sim.tcp_pose()
-            return Pose(np.r_[pb[:2], pb[2] + B_HALF + A_HALF + dz], quat)
+            # move the TCP so that cube A's centre (wherever it sits in the grasp) lands over B's
+            pb, pa = sim.body_pos("cubeB_main"), sim.body_pos("cubeA_main")
+            tcp, quat = sim.tcp_pose()
+            goal_a = np.r_[pb[:2], pb[2] + B_HALF + A_HALF + dz]
+            return Pose(tcp + goal_a - pa, quat)
 
         steps += [
             MoveLinear(lambda s: above_b(s, 0.07), speed=0.10, label="over B", contact_ok=("cubeA_main",)),
@@ -118,6 +119,3 @@ class Stack(Task):
         ]
         return steps
 
-
-def _unused():  # keep imports used by linters
-    return quat_yaw
