@@ -161,5 +161,5 @@ def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: b
     if not task.success(sim):
         return EpisodeResult(spec, False, "task_not_solved", None, sim.time - t0)
     data = recorder.arrays()
-    data["camera_pose"] = np.tile(np.concatenate([camera.position(), camera.quat_wxyz()]), (len(data["state"]), 1)).astype(np.float32)
+    data["camera_pose"] = np.tile(np.concatenate([camera.position(), camera.quat_wxyz()]), (len(data["state"]), 1))
     return EpisodeResult(spec, True, "", data, sim.time - t0, len(data["state"]))

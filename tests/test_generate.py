@@ -1,0 +1,164 @@
+"""The generation stage end to end: determinism, resume after SIGKILL, re-render equality, CLI errors."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipelines.camera import CameraSpec
+from pipelines.generate import GenerateConfig, generate
+from pipelines.rerender import render_store
+from pipelines.store import EpisodeStore, StoreMismatchError
+
+DJEPA = [sys.executable, "-m", "cli.app"]
+SMALL = CameraSpec(width=48, height=48)
+
+
+def small_cfg(**kw):
+    return GenerateConfig(robot="panda", tasks=["pick_and_lift"], episodes=2, camera=SMALL, **kw)
+
+
+@pytest.fixture(scope="module")
+def store_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("gen") / "t.zarr"
+    summary = generate(small_cfg(), str(path))
+    assert summary.written == {"pick_and_lift": 2}
+    return path
+
+
+def test_generated_store_has_the_recorded_keys_and_shapes(store_path):
+    s = EpisodeStore.open(str(store_path))
+    assert s.n_episodes == 2 and not s.verify()
+    ep = s.episode(0)
+    n = len(ep["state"])
+    assert ep["rgb"].shape == (n, 48, 48, 3) and ep["rgb"].dtype == np.uint8
+    assert ep["state"].shape == (n, 7) and ep["action"].shape == (n, 7)
+    assert ep["eef_pose"].shape == (n, 7) and ep["joint_pos"].shape == (n, 7)
+    np.testing.assert_allclose(np.linalg.norm(ep["eef_pose"][:, 3:], axis=1), 1.0, atol=1e-5)  # wxyz unit
+    assert 0.0 <= ep["gripper"].min() and ep["gripper"].max() <= 1.0
+    np.testing.assert_allclose(ep["state"][1:, :3] - ep["state"][:-1, :3], ep["action"][:-1, :3], atol=1e-6)
+    assert ep["gripper"][-1] > 0.2  # the cube is still held at the end
+    meta = s.meta_table()
+    assert list(meta["task"]) == ["pick_and_lift"] * 2 and all(meta["success"])
+
+
+def test_same_command_gives_identical_store(store_path, tmp_path):
+    again = tmp_path / "again.zarr"
+    generate(small_cfg(), str(again))
+    a, b = EpisodeStore.open(str(store_path)), EpisodeStore.open(str(again))
+    for key in ("rgb", "state", "sim_state"):
+        np.testing.assert_array_equal(a.frames(key), b.frames(key))
+
+
+def test_rerender_from_stored_state_equals_live_frames(store_path, tmp_path):
+    copy = tmp_path / "copy.zarr"
+    generate(small_cfg(), str(copy))
+    result = render_store(str(copy), size=48)
+    s = EpisodeStore.open(str(copy))
+    assert result["key"] == "rgb_48"
+    np.testing.assert_array_equal(s.frames("rgb_48"), s.frames("rgb"))
+    render_store(str(copy), size=64)
+    assert EpisodeStore.open(str(copy)).frames("rgb_64").shape[1:] == (64, 64, 3)
+
+
+def test_rerun_resumes_without_duplicates(store_path):
+    before = EpisodeStore.open(str(store_path)).n_episodes
+    summary = generate(small_cfg(), str(store_path))
+    assert summary.written == {"pick_and_lift": 0} and summary.attempts == 0
+    assert EpisodeStore.open(str(store_path)).n_episodes == before
+
+
+def test_different_config_is_refused_unless_overwrite(store_path, tmp_path):
+    with pytest.raises(StoreMismatchError, match="fps"):
+        generate(small_cfg(fps=10), str(store_path))
+
+
+def test_sigkill_then_rerun_ends_with_requested_episodes(tmp_path):
+    path = tmp_path / "k.zarr"
+    cmd = DJEPA + ["data", "generate", "--out", str(path), "--task", "pick_and_lift", "--episodes", "3", "--size", "32"]
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        time.sleep(0.2)
+        try:
+            if EpisodeStore.open(str(path)).n_episodes >= 1:
+                break
+        except Exception:
+            continue
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    s = EpisodeStore.open(str(path))
+    assert 1 <= s.n_episodes < 3 and not s.verify()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    s = EpisodeStore.open(str(path))
+    ids = list(s.meta_table()["scene_id"])
+    assert s.n_episodes == 3 and len(set(ids)) == 3 and not s.verify()
+    assert s.n_frames == int(s.meta_table()["length"].sum())
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--robot", "franka"], "valid robots: panda"),
+        (["--task", "make_coffee"], "valid tasks:"),
+        (["--variation", "99"], "variations 0.."),
+        (["--fps", "7"], "divide"),
+        (["--size", "4"], "width"),
+    ],
+)
+def test_cli_bad_input_fails_before_work(tmp_path, args, message):
+    out = tmp_path / "x.zarr"
+    r = subprocess.run(DJEPA + ["data", "generate", "--out", str(out)] + args, capture_output=True, text=True)
+    assert r.returncode == 2
+    assert message in r.stderr.replace("\n", " ")
+    assert not out.exists()
+
+
+def test_cli_unwritable_output(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    if os.access(ro, os.W_OK):  # root ignores permission bits
+        pytest.skip("running as root: permission bits are not enforced")
+    r = subprocess.run(DJEPA + ["data", "generate", "--out", str(ro / "x.zarr")], capture_output=True, text=True)
+    assert r.returncode == 2 and "not writable" in r.stderr
+
+
+def test_cli_listings_and_inspect(store_path):
+    robots = json.loads(subprocess.run(DJEPA + ["robots", "--json"], capture_output=True, text=True, check=True).stdout)
+    assert {r["name"] for r in robots} == {"panda", "sawyer", "ur5e", "iiwa", "kinova3", "jaco"}
+    tasks = json.loads(subprocess.run(DJEPA + ["tasks", "--json"], capture_output=True, text=True, check=True).stdout)
+    assert "pick_and_lift" in {t["name"] for t in tasks}
+    info = json.loads(subprocess.run(DJEPA + ["data", "inspect", str(store_path), "--json"], capture_output=True,
+                                     text=True, check=True).stdout)
+    for key in ("episodes", "frames", "robot", "fps", "keys", "tasks"):
+        assert key in info
+    assert info["episodes"] == 2 and info["robot"] == "panda" and info["healthy"]
+
+
+def test_cli_inspect_reports_damage(store_path, tmp_path):
+    import shutil
+
+    broken = tmp_path / "broken.zarr"
+    shutil.copytree(store_path, broken)
+    root = broken / "data" / "rgb" / "c"
+    chunks = [c for c in root.rglob("*") if c.is_file()]
+    victim = max(chunks, key=lambda c: [int(p) for p in c.relative_to(root).parts])  # in the last episode
+    victim.write_bytes(b"garbage")
+    r = subprocess.run(DJEPA + ["data", "inspect", str(broken), "--json"], capture_output=True, text=True)
+    assert r.returncode == 1
+    assert json.loads(r.stdout)["problems"]
+
+
+def test_cli_video_writes_mp4_and_png(store_path, tmp_path):
+    r = subprocess.run(DJEPA + ["data", "video", str(store_path), "--episode", "1", "--out", str(tmp_path)],
+                       capture_output=True, text=True, check=True)
+    paths = json.loads(r.stdout)
+    assert Path(paths["mp4"]).stat().st_size > 1000 and Path(paths["png"]).exists()
