@@ -155,6 +155,7 @@ class _RayPool:
         if not ray.is_initialized():
             ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
         self.remote = ray.remote(run_one)
+        self.slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def submit(self, fn, *args) -> Future:
         return self.remote.remote(*args).future()
@@ -225,7 +226,7 @@ def generate(
     attempts = frames = 0
     t_start = time.perf_counter()
     pool = _make_pool(workers, ray_address)
-    cap = max(1, workers) * 2
+    cap = 2 * (pool.slots if isinstance(pool, _RayPool) else max(1, workers))
     commit_ptr = 0
 
     def submit_more():

@@ -32,10 +32,12 @@ Strings: meta strings use zarr's variable-length `string` data type (numpy `Stri
 `vlen-utf8`), which zarr 3.1.6 writes without warnings; fixed-width `<U..` has no Zarr v3 spec and
 warns. `meta_table()` returns them as ordinary fixed-width numpy `str` arrays.
 
-Compression: zstd level 3 on whole chunks (rgb: up to 32 frames per chunk). Measured on rendered
-128x128 and 256x256 scene frames (2-core CPU): ~4700 / ~1200 frames/s written, compression ratio
-~20x / ~18x; blosc-lz4 wrote at the same speed but compressed only 3x / 1.6x (its small blocks
-miss the frame-to-frame redundancy). Writing is never the bottleneck next to rendering (~75 fps).
+Compression: zstd level 3 on whole chunks (rgb: blocks of up to 32 frames, <= 8 MiB). Measured
+with `append_episode` on rendered scene frames, 80-frame episodes with state, action, joint_pos
+and a 60-D sim_state, 2-core CPU: 128x128 ~2100 frames/s (37 ms per episode), 16x smaller than raw;
+256x256 ~900 frames/s, 17x. blosc-lz4 appended no faster (1950 / 640 frames/s) and compressed
+only 2.9x / 1.6x: its small blocks miss the frame-to-frame redundancy that zstd finds in a chunk.
+Either way writing is far from the bottleneck next to rendering (~75 fps per core).
 """
 
 from __future__ import annotations
@@ -423,6 +425,7 @@ class EpisodeStore:
 
     def refresh(self) -> None:
         """Re-read the store from storage (a reader following a live writer)."""
+        self._root = zarr.open_group(self.path, mode="r" if self.mode == "r" else "r+")
         self._load()
 
     # ------------------------------------------------------------------------ readers
@@ -762,7 +765,8 @@ class ArrayWriter:
     def _discard(self) -> None:
         st = self.store
         if self._local:
-            shutil.rmtree(_local_path(st.path) / _STAGING, ignore_errors=True)
+            shutil.rmtree(_local_path(st.path) / _STAGING / self.key, ignore_errors=True)
+            _drop_empty_staging(_local_path(st.path))
         else:
             try:
                 del st._root["data"][self.key]
@@ -785,7 +789,8 @@ class ArrayWriter:
             if dst.exists():
                 os.replace(dst, old)
             os.replace(new, dst)
-            shutil.rmtree(base / _STAGING, ignore_errors=True)
+            shutil.rmtree(old, ignore_errors=True)
+            _drop_empty_staging(base)
         keys = sorted(set(st._attrs.get("data_keys", [])) | {self.key})
         st._root.attrs["data_keys"] = keys
         st._attrs["data_keys"] = keys
@@ -793,6 +798,12 @@ class ArrayWriter:
 
 
 # ------------------------------------------------------------------------ low-level operations
+def _drop_empty_staging(base: Path) -> None:
+    staging = base / _STAGING
+    if staging.exists() and set(os.listdir(staging)) <= {"zarr.json"}:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
 def _zarr_exists(path: str) -> bool:
     try:
         zarr.open_group(path, mode="r")
@@ -848,11 +859,23 @@ def _recover(path: str, root: zarr.Group) -> None:
             shutil.rmtree(staging)
         for p in base.rglob("*.partial"):      # zarr's temp files of a write that was killed
             p.unlink(missing_ok=True)
+    try:
+        meta, data = _open_node(root, "meta"), _open_node(root, "data")
+    except Exception:  # noqa: BLE001 - damaged: _diagnose says how
+        meta = data = None
+    if meta is not None and data is not None and _first_episode_pending(meta):  # no commit yet: the first append rebuilds the layout
+        for g in (data, meta):
+            for name in _child_names(g):
+                if name != "episode_ends":
+                    _delete_child(g, name, path)
+        ends_arr = meta["episode_ends"]
+        if ends_arr.shape[0]:
+            ends_arr.resize((0,))
+        return
     problems = _diagnose(root, path, decode=False, committed_only=True)
     if problems:
         raise StoreError(f"store {path} is damaged and cannot be appended to: {'; '.join(problems)}. "
                          "It can still be opened read-only; pass --overwrite to start again")
-    meta, data = root["meta"], root["data"]
     ends_arr = meta["episode_ends"]
     ends = np.asarray(ends_arr[:], dtype=np.int64)
     if len(ends) >= 1 and int(ends[-1]) <= (int(ends[-2]) if len(ends) >= 2 else 0):
@@ -868,6 +891,21 @@ def _recover(path: str, root: zarr.Group) -> None:
             a = _open_node(meta, name)
             if a.shape[0] > n:
                 a.resize((n,))
+
+
+def _first_episode_pending(meta: zarr.Group) -> bool:
+    try:
+        ends = np.asarray(_open_node(meta, "episode_ends")[:])
+    except Exception:  # noqa: BLE001 - damaged: let _diagnose say so
+        return False
+    return len(ends) == 0 or (len(ends) == 1 and int(ends[0]) <= 0)
+
+
+def _delete_child(group: zarr.Group, name: str, path: str) -> None:
+    if _is_local(path):
+        shutil.rmtree(_local_path(path) / group.path / name, ignore_errors=True)
+    else:
+        del group[name]
 
 
 def verify_store(path: str | os.PathLike, deep: bool = False) -> list[str]:

@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Create .venv/ at the repo root and install demo-jepa with its pinned dependency set.
 #
-#   bash scripts/install.sh          # runtime + test dependencies
-#   EXTRAS=dev,ray bash scripts/install.sh
+#   bash scripts/install.sh          # runtime + test dependencies + Ray
+#   EXTRAS=dev bash scripts/install.sh   # without the Ray extra
 #
 # Idempotent: a second run only checks that everything is in place.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${PYTHON:-python3}"
-EXTRAS="${EXTRAS:-dev}"
+EXTRAS="${EXTRAS:-dev,ray}"
 
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv

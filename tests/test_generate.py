@@ -162,3 +162,20 @@ def test_cli_video_writes_mp4_and_png(store_path, tmp_path):
                        capture_output=True, text=True, check=True)
     paths = json.loads(r.stdout)
     assert Path(paths["mp4"]).stat().st_size > 1000 and Path(paths["png"]).exists()
+
+
+def test_ray_local_cluster_writes_the_same_episodes(store_path, tmp_path):
+    pytest.importorskip("ray")
+    path = tmp_path / "ray.zarr"
+    summary = generate(small_cfg(), str(path), ray_address="local")
+    assert summary.written == {"pick_and_lift": 2}
+    a, b = EpisodeStore.open(str(store_path)), EpisodeStore.open(str(path))
+    np.testing.assert_array_equal(a.frames("state"), b.frames("state"))
+    assert list(a.meta_table()["scene_id"]) == list(b.meta_table()["scene_id"])
+
+
+def test_two_workers_write_the_same_episodes_in_the_same_order(store_path, tmp_path):
+    path = tmp_path / "w2.zarr"
+    generate(small_cfg(), str(path), workers=2)
+    a, b = EpisodeStore.open(str(store_path)), EpisodeStore.open(str(path))
+    np.testing.assert_array_equal(a.frames("rgb"), b.frames("rgb"))

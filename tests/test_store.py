@@ -188,7 +188,11 @@ def test_kill_during_first_episode(path, monkeypatch):
     st.close()
     monkeypatch.undo()
     assert EpisodeStore.open(path).n_episodes == 0
+    # ... and killed while creating an array: a directory with only zarr's temp file in it
+    (path / "data/half").mkdir()
+    (path / "data/half/zarr.json.1f2e.partial").write_text("{")
     with EpisodeStore.open(path, "a") as st:
+        assert not (path / "data/half").exists()
         assert st.verify() == []
         st.append_episode(*make_episode(5))
     assert_episode_equal(EpisodeStore.open(path).episode(0), make_episode(5)[0])
@@ -240,6 +244,8 @@ def test_sigkill_mid_write_leaves_consistent_store(path):
     finally:
         if child.poll() is None:
             child.kill()
+            child.wait(timeout=10)
+        child.stdout.close()
     st = EpisodeStore.open(path)
     n = st.n_episodes
     assert n >= 3 and st.verify() == []

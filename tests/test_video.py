@@ -62,7 +62,8 @@ def test_sheet_indices_evenly_spaced():
 def test_contact_sheet_size_and_content(tmp_path):
     frames = moving_square(40, 32, 64)  # tiles: upscaled x2 to 128 px wide
     path = contact_sheet(tmp_path / "sheet.png", frames, n=8, cols=4)
-    img = np.asarray(Image.open(path))
+    with Image.open(path) as im:
+        img = np.asarray(im)
     assert img.shape == (2 * (64 + LABEL_HEIGHT), 4 * 128, 3)
     # the first tile is frame 0, upscaled with nearest neighbour
     np.testing.assert_array_equal(img[:64:2, :128:2], frames[0])
@@ -74,7 +75,8 @@ def test_contact_sheet_size_and_content(tmp_path):
 def test_contact_sheet_labels(tmp_path):
     frames = moving_square(4, 128, 128)
     path = contact_sheet(tmp_path / "s.png", frames, n=4, cols=2, labels=["a", "b", "c", "d"])
-    assert Image.open(path).size == (2 * 128, 2 * (128 + LABEL_HEIGHT))
+    with Image.open(path) as im:
+        assert im.size == (2 * 128, 2 * (128 + LABEL_HEIGHT))
     with pytest.raises(ValueError, match="labels"):
         contact_sheet(tmp_path / "s.png", frames, n=2, labels=["a", "b", "c"])
 

@@ -85,7 +85,7 @@ class CloseDrawer(Task):
       {shell_xml}
       <body name="drawer" pos="0 0 0">
         <joint name="drawer_joint" type="slide" axis="-1 0 0" range="0 {OPEN_MAX}" limited="true"
-               damping="10" frictionloss="2" armature="0.05"/>
+               damping="6" frictionloss="1" armature="0.05"/>
         {drawer_xml}
       </body>
     </body>
@@ -112,13 +112,13 @@ class CloseDrawer(Task):
         H = self.params(sim.scene.variation)["size"][2]
         opening = sim.joint_value("drawer_joint")
         # Push with the fingers' broad side; `ahead`: how far the hand reaches in front of the TCP
-        # below the cabinet's top.
-        _, quat, ahead = best_push_yaw(sim, yaw, z_max=H - PUSH_HEIGHT)
+        # up to the top of the drawer front.
+        _, quat, ahead = best_push_yaw(sim, yaw, z_max=H - 0.004 - PUSH_HEIGHT)
         face_closed = cab[:2] - d * (D / 2 + 2 * PANEL_T + 2 * PULL_T)
         face_open = face_closed - d * opening
         z = TABLE_TOP_Z + PUSH_HEIGHT
         start = face_open - d * (ahead + 0.04)
-        end = face_closed - d * (ahead - 0.005)  # 5 mm into the closed stop
+        end = face_closed - d * (ahead - 0.012)  # 12 mm into the closed stop (servo compliance)
         back = end - d * 0.05
         start_pose = Pose((start[0], start[1], z), quat)
         return [

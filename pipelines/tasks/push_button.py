@@ -14,6 +14,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, down_quat, rgba
+from pipelines.tasks.pick_and_lift import geom, tip_depth, yaw_quat
 
 HOUSING = (0.045, 0.045, 0.015)  # m, half-sizes of the housing box
 TRAVEL = 0.012  # m, cap travel
@@ -21,37 +22,6 @@ PRESSED = 0.007  # m of travel that counts as pressed
 CAP_HALF_H = 0.008  # m, half height of the cap
 CAP_GAP = 0.006  # m between the housing top and the cap bottom at rest
 PRESS_DEPTH = 0.0105  # m the plan drives the fingertips below the cap's resting top
-
-
-def geom(name: str, kind: str, size, pos=(0, 0, 0), *, material: str, phys: str = "", extra: str = "") -> str:
-    """A colliding geom (group 0, hidden; robosuite's inertia comes from group 0) and its visible twin
-    (group 1, no collisions)."""
-    common = f'type="{kind}" size="{" ".join(f"{v:g}" for v in size)}" pos="{" ".join(f"{v:g}" for v in pos)}" {extra}'
-    return (
-        f'<geom name="{name}" {common} group="0" rgba="0 0 0 0" {phys}/>'
-        f'<geom name="{name}_vis" {common} group="1" contype="0" conaffinity="0" material="{material}"/>'
-    )
-
-
-def yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-
-
-def tip_depth(sim) -> float:
-    """How far the gripper's collision geoms reach beyond the TCP along the approach axis (m), from
-    their bounding boxes at the current state."""
-    m, d = sim.model, sim.data
-    p, R = sim.tcp_pose()[0], sim.tcp_rotation()
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    best = 0.0
-    for g in sim.scene.gripper_geoms:
-        if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
-            continue
-        aabb = m.geom_aabb[g]
-        corners = aabb[:3] + signs * aabb[3:]
-        local = (d.geom_xpos[g] + corners @ d.geom_xmat[g].reshape(3, 3).T - p) @ R
-        best = max(best, float(local[:, 2].max()))
-    return best
 
 
 @register

@@ -12,13 +12,13 @@ push was already accurate).
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
 from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
-from pipelines.tasks.base import Task, down_quat, rgba
+from pipelines.tasks.base import Task, rgba
+from pipelines.tasks.pick_and_lift import best_push_yaw, geom, quat_yaw, yaw_quat
 
 HALF = 0.02  # m, block half-size
 TARGET_HALF = 0.045  # m, half side of the target square
@@ -29,45 +29,6 @@ CORRECT_MIN = 0.012  # m, remaining error below which the correction push is ski
 # ends near x = 0.12); the seed rejects block positions whose push would start beyond START_X_MAX.
 START_X_MAX = 0.08
 START_BACK = 0.075  # m behind the block centre (conservative bound of the planned start)
-
-
-def geom(name: str, kind: str, size, pos=(0, 0, 0), *, material: str, phys: str = "", extra: str = "") -> str:
-    """A colliding geom (group 0, hidden; robosuite's inertia comes from group 0) and its visible twin
-    (group 1, no collisions)."""
-    common = f'type="{kind}" size="{" ".join(f"{v:g}" for v in size)}" pos="{" ".join(f"{v:g}" for v in pos)}" {extra}'
-    return (
-        f'<geom name="{name}" {common} group="0" rgba="0 0 0 0" {phys}/>'
-        f'<geom name="{name}_vis" {common} group="1" contype="0" conaffinity="0" material="{material}"/>'
-    )
-
-
-def yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-
-
-def quat_yaw(q) -> float:
-    w, x, y, z = q
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
-def finger_extent(sim, axis_tcp: np.ndarray, band: float = 0.02) -> float:
-    """How far the gripper's collision geoms reach from the TCP along `axis_tcp` (a unit vector in the
-    TCP frame), counting only geoms that come within `band` m of the TCP along the approach axis (the
-    fingers, not the hand above them). From the geoms' bounding boxes, at the current state."""
-    m, d = sim.model, sim.data
-    p, R = sim.tcp_pose()[0], sim.tcp_rotation()
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    best = 0.0
-    for g in sim.scene.gripper_geoms:
-        if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
-            continue
-        aabb = m.geom_aabb[g]
-        corners = aabb[:3] + signs * aabb[3:]
-        local = (d.geom_xpos[g] + corners @ d.geom_xmat[g].reshape(3, 3).T - p) @ R
-        if local[:, 2].max() < -band:
-            continue
-        best = max(best, float(np.abs(local @ axis_tcp).max()))
-    return best
 
 
 @register
@@ -135,13 +96,11 @@ class SlideBlockToTarget(Task):
         dist = float(np.linalg.norm(d))
         d = d / max(dist, 1e-9)
         heading = float(np.arctan2(d[1], d[0]))
-        # The TCP y axis is world +x at yaw 0: yaw = heading pushes with the fingers' broad side.
-        yaw = (heading + np.pi / 2) % np.pi - np.pi / 2
-        quat = down_quat(sim, yaw)
+        # Push with the fingers' broad side; `finger`: how far they reach ahead of the TCP.
+        _, quat, finger = best_push_yaw(sim, heading, z_max=TABLE_TOP_Z + 2 * HALF - PUSH_Z)
         rel = heading - block_yaw
         reach = HALF * (abs(np.cos(rel)) + abs(np.sin(rel)))  # block extent along d
         block_back = 0.5 * (reach + HALF)  # it turns face-on while pushed
-        finger = finger_extent(sim, np.array([0.0, 1.0, 0.0]))
         start = block_xy - d * (reach + finger + 0.03)
         end = target - d * (block_back + finger - 0.004)
         return (Pose((start[0], start[1], PUSH_Z), quat), Pose((end[0], end[1], PUSH_Z), quat))
