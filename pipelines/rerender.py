@@ -16,13 +16,6 @@ from pipelines.render import apply_camera
 from pipelines.sim import Sim
 
 
-def episode_camera(camera_pose: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
-    """The recorded camera pose of an episode (position, quat wxyz), if stored."""
-    if camera_pose is None or len(camera_pose) == 0:
-        return None
-    return camera_pose[0, :3].astype(np.float64), camera_pose[0, 3:7].astype(np.float64)
-
-
 def render_store(
     path: str,
     *,
@@ -49,27 +42,27 @@ def render_store(
     robot = store.attrs["robot"]
     meta = store.meta_table()
     cache = SceneCache()
-    out = np.zeros((store.n_frames, cam.height, cam.width, 3), dtype=np.uint8)
     t0 = time.perf_counter()
-    for ep in range(store.n_episodes):
-        task, variation = str(meta["task"][ep]), int(meta["variation"][ep])
-        scene = cache.scene(robot, task, variation)
-        sim = Sim(scene)
-        sl = store.episode_slice(ep)
-        states = store.frames("sim_state", sl.start, sl.stop)
-        recorded = None if camera is not None or "camera_pose" not in store.keys else \
-            episode_camera(store.frames("camera_pose", sl.start, sl.stop))
-        apply_camera(scene.model, sim.data, scene.camera, cam)
-        if recorded is not None:
-            scene.model.cam_pos[scene.camera], scene.model.cam_quat[scene.camera] = recorded
-        renderer = cache.renderer(scene, cam.width, cam.height)
-        for k, flat in enumerate(states):
-            sim.set_state(flat)
-            out[sl.start + k] = renderer.render(sim.data)
-        if progress:
-            progress({"episode": ep + 1, "episodes": store.n_episodes, "frames": int(sl.stop)})
+    with store.array_writer(key, (cam.height, cam.width, 3), np.uint8) as writer:
+        for ep in range(store.n_episodes):
+            task, variation = str(meta["task"][ep]), int(meta["variation"][ep])
+            scene = cache.scene(robot, task, variation)
+            sim = Sim(scene)
+            sl = store.episode_slice(ep)
+            states = store.frames("sim_state", sl.start, sl.stop)
+            apply_camera(scene.model, sim.data, scene.camera, cam)
+            if camera is None and "camera_pose" in store.keys:  # keep each episode's recorded (jittered) pose
+                pose = store.frames("camera_pose", sl.start, sl.start + 1)[0]
+                scene.model.cam_pos[scene.camera], scene.model.cam_quat[scene.camera] = pose[:3], pose[3:7]
+            renderer = cache.renderer(scene, cam.width, cam.height)
+            frames = np.empty((len(states), cam.height, cam.width, 3), dtype=np.uint8)
+            for k, flat in enumerate(states):
+                sim.set_state(flat)
+                renderer.render(sim.data, out=frames[k])
+            writer.write(frames)
+            if progress:
+                progress({"episode": ep + 1, "episodes": store.n_episodes, "frames": int(sl.stop)})
     elapsed = time.perf_counter() - t0
-    store.write_array(key, out)
     return {"store": str(path), "key": key, "frames": int(store.n_frames), "size": [cam.height, cam.width],
             "wall_s": elapsed, "frames_per_s": store.n_frames / max(elapsed, 1e-9)}
 
