@@ -84,12 +84,11 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="Print JSON instead
 
 
 # ---------------------------------------------------------------------- data
-def _camera(size: int, fovy: Optional[float] = None):
+def _camera(size: int):
     from pipelines.camera import CameraSpec
 
     try:
-        cam = CameraSpec(width=size, height=size)
-        return cam if fovy is None else CameraSpec(width=size, height=size, fovy=fovy)
+        return CameraSpec(width=size, height=size)
     except ValueError as e:
         fail(str(e))
 
@@ -97,34 +96,40 @@ def _camera(size: int, fovy: Optional[float] = None):
 @data_app.command("generate")
 def data_generate(
     out_path: Path = typer.Option(..., "--out", "-o", help="Output store (a .zarr directory)."),
-    robot: str = typer.Option("panda", help="Arm that performs the demonstrations (see `djepa robots`)."),
-    task: list[str] = typer.Option(["pick_and_lift"], "--task", "-t", help="Task name; repeat for several (see `djepa tasks`)."),
-    episodes: int = typer.Option(4, "--episodes", "-n", help="Successful episodes per task."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML of generation settings (see configs/data/); options given here override it."),
+    robot: Optional[str] = typer.Option(None, help="Arm that performs the demonstrations (see `djepa robots`). Default: panda."),
+    task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Task name; repeat for several (see `djepa tasks`). Default: pick_and_lift."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", "-n", help="Successful episodes per task. Default: 4."),
     variation: Optional[list[int]] = typer.Option(None, "--variation", help="Restrict to these variation ids (default: cycle through all)."),
-    seed: int = typer.Option(0, help="First scene seed; scenes use seed, seed+1, ..."),
-    fps: int = typer.Option(5, help="Recorded frames per second (must divide the 20 Hz control rate)."),
-    size: int = typer.Option(128, help="Image width and height in pixels."),
-    camera_jitter: float = typer.Option(0.0, help="Per-episode camera pose jitter (1.0 = about 3 cm / 3 deg)."),
-    timing_random: bool = typer.Option(False, "--timing-random", help="Randomise speed and insert pauses (independent demos)."),
+    seed: Optional[int] = typer.Option(None, help="First scene seed; scenes use seed, seed+1, ... Default: 0."),
+    fps: Optional[int] = typer.Option(None, help="Recorded frames per second; must divide the 20 Hz control rate. Default: 5."),
+    size: Optional[int] = typer.Option(None, help="Image width and height in pixels. Default: 128."),
+    camera_jitter: Optional[float] = typer.Option(None, help="Per-episode camera pose jitter (1.0 = about 3 cm / 3 deg). Default: 0."),
+    timing_random: Optional[bool] = typer.Option(None, "--timing-random/--no-timing-random", help="Randomise speed and insert pauses (independent demos). Default: off."),
     workers: int = typer.Option(1, "--workers", "-w", help="Local worker processes."),
     ray: Optional[str] = typer.Option(None, "--ray", help="Run on a Ray cluster at ADDRESS ('local' starts one here)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a store written with a different config."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
 ):
-    """Generate successful planner demonstrations into a Zarr episode store (resumable)."""
-    from pipelines.generate import GenerateConfig, generate
+    """Generate successful planner demonstrations into a Zarr episode store (resumable: rerun to continue)."""
+    from pipelines.generate import GenerateConfig, generate, load_config
 
-    cfg = GenerateConfig(robot=robot, tasks=list(task), episodes=episodes, variations=variation or None, seed0=seed,
-                         fps=fps, camera=_camera(size), camera_jitter=camera_jitter, timing_random=timing_random)
+    given = {"robot": robot, "tasks": list(task) if task else None, "episodes": episodes,
+             "variations": list(variation) if variation else None, "seed0": seed, "fps": fps,
+             "camera_jitter": camera_jitter, "timing_random": timing_random}
+    given = {k: v for k, v in given.items() if v is not None}
     try:
+        cfg = load_config(str(config), **given) if config else GenerateConfig(**given)
+        if size is not None:
+            cfg.camera = _camera(size)
         cfg.validate()
         _check_writable(out_path)
-    except ValueError as e:
+    except (ValueError, OSError) as e:
         fail(str(e))
     from pipelines.store import StoreError
 
     with _progress("generating") as bar:
-        job = bar.add_task("episodes", total=episodes * len(task))
+        job = bar.add_task("episodes", total=cfg.episodes * len(cfg.tasks))
 
         def on_event(ev):
             rate = ev["frames"] / max(ev["elapsed"], 1e-9)

@@ -80,6 +80,40 @@ class GenerateConfig:
             yield variations[i % len(variations)], self.seed0 + i
 
 
+def load_config(path: str, **overrides) -> GenerateConfig:
+    """Read a generation config from YAML; an unknown or ill-typed field is an error that names it."""
+    import yaml
+
+    with open(path) as f:
+        raw = yaml.safe_load(f) or {}
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path}: expected a mapping of GenerateConfig fields")
+    raw.update({k: v for k, v in overrides.items() if v is not None})
+    allowed = {f.name: f for f in GenerateConfig.__dataclass_fields__.values()}
+    for key in raw:
+        if key not in allowed:
+            raise ValueError(f"{path}: unknown field {key!r}; allowed: {', '.join(allowed)}")
+    if "camera" in raw:
+        cam = raw["camera"]
+        if not isinstance(cam, dict):
+            raise ValueError(f"{path}: field 'camera' must be a mapping of CameraSpec fields")
+        unknown = set(cam) - set(CameraSpec.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"{path}: unknown camera field(s) {sorted(unknown)}; "
+                             f"allowed: {', '.join(CameraSpec.__dataclass_fields__)}")
+        if "lookat" in cam:
+            cam["lookat"] = tuple(cam["lookat"])
+        raw["camera"] = CameraSpec(**cam)
+    types = {"robot": str, "tasks": list, "episodes": int, "variations": (list, type(None)), "seed0": int,
+             "fps": int, "camera_jitter": (int, float), "timing_random": bool, "max_attempts_factor": (int, float)}
+    for key, typ in types.items():
+        if key in raw and not isinstance(raw[key], typ) or (key in raw and typ is int and isinstance(raw[key], bool)):
+            raise ValueError(f"{path}: field {key!r} has the wrong type ({type(raw[key]).__name__})")
+    cfg = GenerateConfig(**raw)
+    cfg.validate()
+    return cfg
+
+
 def package_versions() -> dict:
     from importlib.metadata import PackageNotFoundError, version
 

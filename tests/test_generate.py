@@ -179,3 +179,22 @@ def test_two_workers_write_the_same_episodes_in_the_same_order(store_path, tmp_p
     generate(small_cfg(), str(path), workers=2)
     a, b = EpisodeStore.open(str(store_path)), EpisodeStore.open(str(path))
     np.testing.assert_array_equal(a.frames("rgb"), b.frames("rgb"))
+
+
+def test_config_file_errors_name_the_field(tmp_path):
+    from pipelines.generate import load_config
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("robot: panda\nepisodez: 3\n")
+    with pytest.raises(ValueError, match="unknown field 'episodez'"):
+        load_config(str(bad))
+    bad.write_text("episodes: three\n")
+    with pytest.raises(ValueError, match="'episodes' has the wrong type"):
+        load_config(str(bad))
+    good = tmp_path / "good.yaml"
+    good.write_text("tasks: [pick_and_lift]\nepisodes: 3\ncamera: {width: 64, height: 64}\n")
+    cfg = load_config(str(good), episodes=5)
+    assert cfg.episodes == 5 and cfg.camera.width == 64
+    r = subprocess.run(DJEPA + ["data", "generate", "--out", str(tmp_path / "x.zarr"), "--config", str(bad)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "episodes" in r.stderr

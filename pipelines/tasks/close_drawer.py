@@ -1,9 +1,9 @@
 """RLBench close_drawer: push the open drawer shut.
 
 Scene: a heavy free-standing cabinet (front facing the robot, along its local -x) with one drawer on
-a slide joint (`drawer_joint`: 0 = closed, positive = open, up to 15 cm). Variations fix the cabinet
+a slide joint (`drawer_joint`: 0 = closed, positive = open, up to 12 cm). Variations fix the cabinet
 and drawer colours and the cabinet size; the seed places the cabinet (position, yaw within +-20 deg
-of facing the robot) and opens the drawer by 6-14 cm. Success: the drawer is within 1 cm of closed.
+of facing the robot) and opens the drawer by 5-11 cm. Success: the drawer is within 1 cm of closed.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pipelines.tasks.pick_and_lift import best_push_yaw, geom, quat_yaw, yaw_qua
 
 PANEL_T = 0.008  # m, half thickness of the drawer's overlay front panel
 PULL_T = 0.002  # m, half thickness of the flat pull plate on the panel
-OPEN_MAX = 0.15  # m, drawer travel
+OPEN_MAX = 0.12  # m, drawer travel
 CLOSED_TOL = 0.01  # m
 PUSH_HEIGHT = 0.06  # m above the table: TCP height while pushing
 
@@ -28,11 +28,11 @@ class CloseDrawer(Task):
     name = "close_drawer"
     description = "close the drawer: success when the drawer is within 1 cm of fully closed"
     variations = [
-        {"cabinet": (0.55, 0.38, 0.22, 1), "front": "white", "size": (0.20, 0.26, 0.20)},
-        {"cabinet": (0.25, 0.25, 0.28, 1), "front": "orange", "size": (0.20, 0.26, 0.20)},
-        {"cabinet": (0.85, 0.85, 0.82, 1), "front": "blue", "size": (0.22, 0.30, 0.18)},
-        {"cabinet": (0.40, 0.28, 0.18, 1), "front": "green", "size": (0.18, 0.24, 0.22)},
-        {"cabinet": (0.70, 0.70, 0.72, 1), "front": "red", "size": (0.20, 0.28, 0.20)},
+        {"cabinet": (0.55, 0.38, 0.22, 1), "front": "white", "size": (0.16, 0.22, 0.15)},
+        {"cabinet": (0.25, 0.25, 0.28, 1), "front": "orange", "size": (0.16, 0.24, 0.14)},
+        {"cabinet": (0.85, 0.85, 0.82, 1), "front": "blue", "size": (0.18, 0.24, 0.16)},
+        {"cabinet": (0.40, 0.28, 0.18, 1), "front": "green", "size": (0.15, 0.20, 0.15)},
+        {"cabinet": (0.70, 0.70, 0.72, 1), "front": "red", "size": (0.17, 0.26, 0.14)},
     ]
     objects = ("cabinet", "drawer")
 
@@ -96,7 +96,7 @@ class CloseDrawer(Task):
         x, y = rng.uniform(0.10, 0.15), rng.uniform(-0.10, 0.10)
         yaw = rng.uniform(-np.deg2rad(20), np.deg2rad(20))
         sim.set_free_body("cabinet_joint", (x, y, TABLE_TOP_Z), yaw_quat(yaw))
-        sim.set_joint_value("drawer_joint", rng.uniform(0.06, 0.14))
+        sim.set_joint_value("drawer_joint", rng.uniform(0.05, 0.11))
 
     def success(self, sim) -> bool:
         return bool(sim.joint_value("drawer_joint") <= CLOSED_TOL)

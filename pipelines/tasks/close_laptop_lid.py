@@ -3,7 +3,7 @@
 Scene: a laptop (free body: base with keyboard and touchpad) whose lid is a child body on a hinge
 (`laptop_hinge`, 0 = closed, positive opens, friction hinge that holds the lid where it is left).
 The keyboard faces the robot; the variation sets the laptop's colour and size; the seed sets the
-laptop's position, its yaw (+-20 deg about facing the robot) and the lid's opening (95-115 deg, so
+laptop's position, its yaw (+-20 deg about facing the robot) and the lid's opening (95-112 deg, so
 the lid leans back past vertical). Success: the hinge angle is below 10 deg.
 
 Plan: close the gripper, go behind the lid, push its top edge towards the robot following the lid's
@@ -21,9 +21,9 @@ from pipelines.tasks.base import Task, down_quat
 from pipelines.tasks.lift import fmt, quat_yaw, tip_offset, twin_geom, visual_geom, yaw_quat
 
 CLOSED_BELOW = np.deg2rad(10.0)  # success threshold of the hinge angle
-OPEN_RANGE = (np.deg2rad(95.0), np.deg2rad(115.0))
-X_RANGE = (-0.16, -0.09)  # laptop centre
-Y_RANGE = (-0.12, 0.12)
+OPEN_RANGE = (np.deg2rad(95.0), np.deg2rad(112.0))
+X_RANGE = (-0.19, -0.13)  # laptop centre (the push points stay within every arm's reach)
+Y_RANGE = (-0.10, 0.10)
 YAW_RANGE = (-np.deg2rad(20.0), np.deg2rad(20.0))
 BASE_T, LID_T = 0.016, 0.008  # thickness of base and lid (m)
 

@@ -143,22 +143,22 @@ class Door(Task):
         steps = [
             Grip(0.0, 0.3, label="open"),
             MoveFree(pose(0.0, 0.0, self.PRE_GRASP), label="pre-grasp"),
-            MoveLinear(pose(0.0, 0.0), speed=0.05, label="reach lever", contact_ok=ok),
+            MoveLinear(pose(0.0, 0.0), speed=0.08, label="reach lever", contact_ok=ok),
             Grip(1.0, 0.8, expect="Door_latch", label="grasp lever"),
         ]
         theta = 0.0
         if latch is not None:
-            for theta in np.linspace(0.0, self.LATCH_TURN, 6)[1:]:
-                steps.append(MoveLinear(pose(theta, 0.0), speed=0.05, label="turn lever", contact_ok=ok))
-        for phi in np.linspace(0.0, self.OPEN_TO, 5)[1:]:
-            steps.append(MoveLinear(pose(theta, phi), speed=0.05, label="pull door", contact_ok=ok))
+            for theta in np.linspace(0.0, self.LATCH_TURN, 4)[1:]:  # chords of the lever's arc
+                steps.append(MoveLinear(pose(theta, 0.0), speed=0.06, label="turn lever", contact_ok=ok))
+        for phi in np.linspace(0.0, self.OPEN_TO, 4)[1:]:  # chords of the door's arc
+            steps.append(MoveLinear(pose(theta, phi), speed=0.06, label="pull door", contact_ok=ok))
         if latch is not None:
             # let the lever back up while holding it, so releasing it does not jolt the door
-            steps.append(MoveLinear(pose(0.0, self.OPEN_TO), speed=0.05, label="lever back", contact_ok=ok))
+            steps.append(MoveLinear(pose(0.0, self.OPEN_TO), speed=0.06, label="lever back", contact_ok=ok))
             theta = 0.0
         steps += [
             Grip(0.0, 0.6, label="release"),
-            MoveLinear(pose(theta, self.OPEN_TO, self.PRE_GRASP), speed=0.06, label="retreat", contact_ok=ok),
+            MoveLinear(pose(theta, self.OPEN_TO, self.PRE_GRASP), speed=0.10, label="retreat", contact_ok=ok),
             Pause(0.3),
         ]
         return steps

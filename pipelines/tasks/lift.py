@@ -178,6 +178,19 @@ def rs_contact_geoms(sim, body: str) -> list[str]:
     return cache[key]
 
 
+ROBOT_BASE_XY = np.array([-0.61, 0.0])  # where every arm's base sits (scene.py)
+REACH = 0.68  # m, horizontal TCP distance from the base that every arm reaches top-down at table height
+
+
+def sample_reachable(rng: np.random.Generator, x_range, y_range, reach: float = REACH) -> np.ndarray:
+    """Uniform (x, y) in the box, re-drawn until within `reach` m of the robot base (horizontal)."""
+    for _ in range(10000):
+        p = np.array([rng.uniform(*x_range), rng.uniform(*y_range)])
+        if np.linalg.norm(p - ROBOT_BASE_XY) <= reach:
+            return p
+    raise RuntimeError("no reachable placement in the given ranges")
+
+
 def yaw_quat(yaw: float) -> np.ndarray:
     """robosuite's `UniformRandomSampler._sample_quat` for rotation_axis="z": wxyz."""
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])

@@ -3,7 +3,7 @@
 Scene: a handset (free body `phone`) lying flat on the table and a base station (free body
 `phone_base`, heavy) with a cradle: a recess bounded by low walls that takes the handset lying flat,
 with 1.2 cm of clearance on every side. The variation sets the colours and the handset's size; the
-seed places both (uniform positions at least 17 cm apart, handset yaw uniform over half a turn, base
+seed places both (uniform positions within every arm's reach, at least 17 cm apart, handset yaw uniform over half a turn, base
 yaw within +-45 deg). Success: the handset rests in the cradle -- its centre within 2 cm (horizontal)
 of the cradle centre, lying on the cradle floor and touching the base -- and is not held.
 """
@@ -17,13 +17,13 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, grasp_pose, rgba, symmetric_yaw
-from pipelines.tasks.lift import fmt, quat_yaw, tip_offset, twin_geom, visual_geom, yaw_quat
+from pipelines.tasks.lift import fmt, quat_yaw, sample_reachable, tip_offset, twin_geom, visual_geom, yaw_quat
 
 PLATFORM = (0.10, 0.052, 0.008)  # half sizes of the base station's platform (m)
 WALL_H, WALL_T = 0.008, 0.006  # cradle wall height above the platform and thickness (m)
 CLEARANCE = 0.012  # m, cradle recess minus handset, per side
 SUCCESS_RADIUS = 0.02  # m
-X_RANGE, Y_RANGE = (-0.16, 0.16), (-0.22, 0.22)
+X_RANGE, Y_RANGE = (-0.18, 0.10), (-0.22, 0.22)  # and within reach of every arm
 MIN_SEPARATION = 0.17  # m between handset and base centres
 
 PHONE_VARIATIONS = [
@@ -95,9 +95,9 @@ class PhoneOnBase(Task):
     # ------------------------------------------------------------------ state
     def reset(self, sim, rng: np.random.Generator) -> None:
         hz = self.params(sim.scene.variation)["half"][2]
-        phone = np.array([rng.uniform(*X_RANGE), rng.uniform(*Y_RANGE)])
+        phone = sample_reachable(rng, X_RANGE, Y_RANGE)
         for _ in range(10000):
-            base = np.array([rng.uniform(*X_RANGE), rng.uniform(*Y_RANGE)])
+            base = sample_reachable(rng, X_RANGE, Y_RANGE)
             if np.linalg.norm(base - phone) >= MIN_SEPARATION:
                 break
         phone_yaw = rng.uniform(-np.pi / 2, np.pi / 2)
