@@ -280,19 +280,37 @@ def generate(
                     attempts += 1
                     progressed = True
 
+    crashes = Counter()  # per candidate index: worker deaths while it was in flight
+
     try:
         submit_more()
         while inflight:
             done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+            broken = False
             for fut in done:
                 idx = inflight.pop(fut)
                 t, v, s = order[idx]
                 try:
                     results[idx] = fut.result()
                 except BrokenProcessPool:
-                    raise
+                    broken = True
+                    inflight[fut] = idx  # handled below with the rest of the in-flight work
                 except Exception as e:  # a crashed episode is a failed scene, not a failed run
                     results[idx] = EpisodeResult(cfg.spec(t, v, s), False, f"worker_error:{type(e).__name__}:{e}", None)
+            if broken:
+                # A worker died (killed, out of memory): only its in-flight scenes are lost. Start a
+                # fresh pool and run them again; a scene that kills workers twice is a failure.
+                pool.shutdown(wait=False, cancel_futures=True)
+                pool = _make_pool(workers, ray_address)
+                lost = sorted(inflight.values())
+                inflight.clear()
+                for idx in lost:
+                    t, v, s = order[idx]
+                    crashes[idx] += 1
+                    if crashes[idx] >= 2:
+                        results[idx] = EpisodeResult(cfg.spec(t, v, s), False, "worker_crash", None)
+                    else:
+                        inflight[pool.submit(run_one, cfg.spec(t, v, s))] = idx
             # Commit, in order, everything contiguous that has finished.
             while commit_ptr in results:
                 r = results.pop(commit_ptr)
@@ -310,14 +328,9 @@ def generate(
                               "requested": sum(need.values()), "attempts": attempts, "frames": frames,
                               "elapsed": time.perf_counter() - t_start})
             submit_more()
-    except BrokenProcessPool:
-        # A worker died (killed, out of memory): lose only what was in flight, resume the rest.
-        pool.shutdown(wait=False, cancel_futures=True)
-        summary_partial = generate(cfg, out, workers=workers, ray_address=ray_address, overwrite=False,
-                                   progress=progress)
-        return summary_partial
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+        store.close()
 
     return GenerateSummary(
         store=str(out),
