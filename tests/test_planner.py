@@ -26,7 +26,8 @@ def test_ik_reaches_pose(cube_task, rng):
     assert np.linalg.norm(pos - target.pos) < 2e-3
 
 
-def test_rrt_connect_finds_collision_free_path_around_wall(rng):
+@pytest.mark.parametrize("backend", ["native", "ompl"])
+def test_rrt_connect_finds_collision_free_path_around_wall(rng, backend):
     scene = build_scene("panda", InlineTask("wall", WALL))
     sim = Sim(scene)
     sim.reset_home()
@@ -37,10 +38,16 @@ def test_rrt_connect_finds_collision_free_path_around_wall(rng):
     assert a is not None and b is not None
     assert not kin.in_collision(a) and not kin.in_collision(b)
     assert not kin.segment_free(a, b)  # the wall is in the way of the straight line
-    path = plan_path(kin, a, b, rng, timeout=5.0)
+    path = plan_path(kin, a, b, rng, timeout=5.0, backend=backend)
     assert path is not None and len(path) > 2
+    np.testing.assert_allclose(path[0], a)
+    np.testing.assert_allclose(path[-1], b)
     for q0, q1 in zip(path[:-1], path[1:]):
         assert kin.segment_free(q0, q1, resolution=0.01)
+    if backend == "native":  # seeded by the caller's generator: the same path every time
+        again = plan_path(kin, a, b, np.random.default_rng(0), timeout=5.0)
+        first = plan_path(kin, a, b, np.random.default_rng(0), timeout=5.0)
+        assert len(again) == len(first) and all(np.array_equal(x, y) for x, y in zip(again, first))
 
 
 @pytest.mark.parametrize("robot", ["panda", "sawyer", "ur5e", "iiwa", "kinova3", "jaco"])

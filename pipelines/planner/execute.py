@@ -23,6 +23,7 @@ JOINT_VMAX = 1.0  # rad/s, nominal joint speed limit of plans
 SETTLE_TOL = 0.01  # rad, joint error accepted at the end of a motion
 SETTLE_MAX = 1.0  # s, longest wait for the servos to converge
 REACH_TOL = 0.02  # m, TCP error accepted at the end of a motion
+LINEAR_CONTACT_DEPTH = 0.003  # m, penetration tolerated along straight-line moves (grazing contact)
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,8 @@ class Executor:
             q_next = self.ik.solve(pose, q, qpos, iters=40, posture=q)
             if q_next is None:
                 raise PlanFailure(f"ik_failed:{step.label}")
+            if self.kin.in_collision(q_next, depth=LINEAR_CONTACT_DEPTH):
+                raise PlanFailure(f"collision:{step.label}")
             targets.append(q_next)
             q = q_next
         self.follow(np.asarray(targets))

@@ -39,8 +39,9 @@ class Kinematics:
         sid = self.scene.tcp_site
         return self.data.site_xpos[sid].copy(), self.data.site_xmat[sid].reshape(3, 3).copy()
 
-    def in_collision(self, q: np.ndarray) -> bool:
-        """True if an arm or gripper geom penetrates anything that is not the robot or allowed."""
+    def in_collision(self, q: np.ndarray, depth: float = 1e-4) -> bool:
+        """True if an arm or gripper geom penetrates (deeper than `depth` m) anything that is not
+        the robot or allowed."""
         self.data.qpos[self.scene.arm_qpos] = q
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_collision(self.model, self.data)
@@ -53,7 +54,7 @@ class Kinematics:
             other = g2 if a else g1
             if other in robot or other in self.allowed:
                 continue
-            if c.dist < -1e-4:
+            if c.dist < -depth:
                 return True
         return False
 
