@@ -2,7 +2,8 @@
 
 Scene: a ball (free body) on the table and a fixed basketball stand: base, pole, backboard facing
 the robot, a ring, and a net under the ring that catches the ball. Variations fix the ball colour,
-the stand's position and the ring height; the seed places the ball (uniform, clear of the stand).
+the stand's position and the ring height; the seed places the ball (uniform, at least 18 cm from the
+ring and the stand).
 Success: the ball's centre is inside the net: horizontally within the ring, below the rim.
 """
 
@@ -38,11 +39,11 @@ class BasketballInHoop(Task):
         "within the ring and below the rim"
     )
     variations = [
-        {"colour": "orange", "stand": (0.21, 0.12), "ring_height": 0.22},
-        {"colour": "red", "stand": (0.21, -0.12), "ring_height": 0.22},
-        {"colour": "blue", "stand": (0.21, 0.0), "ring_height": 0.25},
-        {"colour": "yellow", "stand": (0.19, 0.08), "ring_height": 0.20},
-        {"colour": "purple", "stand": (0.19, -0.06), "ring_height": 0.24},
+        {"colour": "orange", "stand": (0.15, 0.12), "ring_height": 0.20},
+        {"colour": "red", "stand": (0.15, -0.12), "ring_height": 0.20},
+        {"colour": "blue", "stand": (0.16, 0.0), "ring_height": 0.22},
+        {"colour": "yellow", "stand": (0.14, 0.08), "ring_height": 0.18},
+        {"colour": "purple", "stand": (0.14, -0.06), "ring_height": 0.21},
     ]
     objects = ("ball", "hoop")
 
@@ -112,8 +113,8 @@ class BasketballInHoop(Task):
         ring = self._ring_centre(sim.scene.variation)[:2]
         stand = np.asarray(self.params(sim.scene.variation)["stand"], dtype=float)
         while True:
-            xy = np.array([rng.uniform(-0.15, 0.05), rng.uniform(-0.2, 0.2)])
-            if np.linalg.norm(xy - ring) >= 0.14 and np.linalg.norm(xy - stand) >= 0.15:
+            xy = np.array([rng.uniform(-0.15, 0.05), rng.uniform(-0.22, 0.22)])
+            if np.linalg.norm(xy - ring) >= 0.18 and np.linalg.norm(xy - stand) >= 0.18:
                 break
         sim.set_free_body("ball_joint", (xy[0], xy[1], TABLE_TOP_Z + BALL_R))
 
@@ -146,5 +147,5 @@ class BasketballInHoop(Task):
             MoveLinear(drop, speed=0.04, label="lower", contact_ok=("ball",)),
             Grip(0.0, 0.5, label="release"),
             Pause(0.8, label="drop"),
-            MoveLinear(drop.offset(dz=0.08), speed=0.08, label="withdraw"),
+            MoveLinear(drop.offset(dx=-0.06, dz=0.04), speed=0.08, label="withdraw"),
         ]

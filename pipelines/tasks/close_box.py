@@ -19,7 +19,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, rgba
-from pipelines.tasks.pick_and_lift import _hand_points, best_push_yaw, geom, quat_yaw, yaw_quat
+from pipelines.tasks.pick_and_lift import best_push_yaw, geom, hand_points, quat_yaw, yaw_quat
 
 WALL = 0.008  # m, wall thickness
 LID_T = 0.005  # m, half thickness of the lid
@@ -106,7 +106,7 @@ class CloseBox(Task):
         _, quat, _ = best_push_yaw(sim, box_yaw)
         w, x, y, z = quat
         R_tcp = Rotation.from_quat([x, y, z, w]).as_matrix()
-        hand = _hand_points(sim) @ R_tcp.T  # hand points relative to the TCP, world axes, push pose
+        hand = hand_points(sim) @ R_tcp.T  # hand points relative to the TCP, world axes, push pose
 
         def tcp_at(phi: float, extra: float) -> Pose:
             t = Rb @ np.array([np.cos(phi), 0.0, np.sin(phi)])  # along the lid, away from the hinge

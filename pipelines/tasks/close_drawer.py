@@ -118,7 +118,7 @@ class CloseDrawer(Task):
         face_open = face_closed - d * opening
         z = TABLE_TOP_Z + PUSH_HEIGHT
         start = face_open - d * (ahead + 0.04)
-        end = face_closed - d * (ahead - 0.012)  # 12 mm into the closed stop (servo compliance)
+        end = face_closed - d * (ahead - 0.009)  # 9 mm into the closed stop (servo compliance)
         back = end - d * 0.05
         start_pose = Pose((start[0], start[1], z), quat)
         return [

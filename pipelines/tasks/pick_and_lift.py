@@ -49,14 +49,23 @@ def quat_yaw(q) -> float:
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
-def _hand_points(sim) -> np.ndarray:
-    """Surface points (N, 3) of the collision geoms that move rigidly with the TCP (the last arm link,
-    the gripper and its fingers at their current opening), in the TCP frame: mesh vertices for meshes,
-    bounding-box corners otherwise."""
+def hand_points(sim, closed: bool = True) -> np.ndarray:
+    """Surface points (N, 3) of the collision geoms that move rigidly with the TCP (the last arm link
+    and the gripper, fingers fully closed or fully open), in the TCP frame: mesh vertices for meshes,
+    bounding-box corners otherwise. Measured once per scene, in free air at home."""
     import mujoco
 
-    m, d = sim.model, sim.data
-    root = int(m.jnt_bodyid[sim.scene.arm_joints[-1]])
+    key = "hand_points_closed" if closed else "hand_points_open"
+    cached = sim.scene.info.get(key)
+    if cached is not None:
+        return cached
+    scene, m = sim.scene, sim.model
+    d = mujoco.MjData(m)
+    d.qpos[scene.arm_qpos] = scene.home_qpos
+    d.ctrl[scene.arm_act] = scene.home_qpos
+    d.ctrl[scene.grip_act] = scene.grip_ctrl_closed if closed else scene.grip_ctrl_open
+    mujoco.mj_step(m, d, nstep=int(1.0 / m.opt.timestep))  # fingers (and their linkages) settle
+    root = int(m.jnt_bodyid[scene.arm_joints[-1]])
     bodies = set()
     for b in range(m.nbody):
         p = b
@@ -65,7 +74,7 @@ def _hand_points(sim) -> np.ndarray:
         if p == root:
             bodies.add(b)
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    p, R = sim.tcp_pose()[0], sim.tcp_rotation()
+    p, R = d.site_xpos[scene.tcp_site], d.site_xmat[scene.tcp_site].reshape(3, 3)
     pts = []
     for g in range(m.ngeom):
         if m.geom_bodyid[g] not in bodies or (m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0):
@@ -77,10 +86,12 @@ def _hand_points(sim) -> np.ndarray:
             aabb = m.geom_aabb[g]
             local = aabb[:3] + signs * aabb[3:]
         pts.append((d.geom_xpos[g] + local @ d.geom_xmat[g].reshape(3, 3).T - p) @ R)
-    return np.concatenate(pts)
+    out = np.concatenate(pts)
+    scene.info[key] = out
+    return out
 
 
-def hand_extent(sim, quat, direction, z_max: float = np.inf) -> float:
+def hand_extent(sim, quat, direction, z_max: float = np.inf, closed: bool = True) -> float:
     """How far the hand reaches ahead of the TCP along world `direction` (m) when the TCP has
     orientation `quat` (wxyz), counting only parts at most `z_max` m above the TCP (the height band
     of the object being pushed)."""
@@ -88,22 +99,24 @@ def hand_extent(sim, quat, direction, z_max: float = np.inf) -> float:
 
     w, x, y, z = quat
     R = Rotation.from_quat([x, y, z, w]).as_matrix()
-    world = _hand_points(sim) @ R.T
+    world = hand_points(sim, closed) @ R.T
     direction = np.asarray(direction, dtype=float)
     direction = np.r_[direction, 0.0][:3] / np.linalg.norm(direction)
     ahead = world[world[:, 2] <= z_max] @ direction
     return float(max(ahead.max(initial=0.0), 0.0))
 
 
-def tip_depth(sim) -> float:
+def tip_depth(sim, closed: bool = True) -> float:
     """How far the gripper reaches beyond the TCP along its approach axis (m)."""
-    return float(_hand_points(sim)[:, 2].max())
+    return float(hand_points(sim, closed)[:, 2].max())
 
 
 def best_push_yaw(sim, heading: float, z_max: float = np.inf) -> tuple[float, np.ndarray, float]:
-    """Gripper yaw for pushing along world heading `heading` (rad) with the TCP's y axis (the fingers'
-    broad side; world +x at yaw 0) along the push: of the two such yaws the one whose hand sticks out
-    less ahead of the TCP. Returns `(yaw, quat, extent ahead)`."""
+    """Gripper yaw for pushing along world heading `heading` (rad) with the closed gripper pointing
+    down and the TCP's y axis (the closed fingers' broad side; world +x at yaw 0) along the push: of
+    the two such yaws, the one whose hand sticks out less ahead of the TCP (counting parts at most
+    `z_max` m above it), then the one closer to the home wrist orientation.
+    Returns `(yaw, quat, extent ahead)`."""
     best = None
     for yaw in (heading, heading + np.pi):
         yaw = float((yaw + np.pi) % (2 * np.pi) - np.pi)

@@ -18,12 +18,12 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, rgba
-from pipelines.tasks.pick_and_lift import best_push_yaw, geom, quat_yaw, yaw_quat
+from pipelines.tasks.pick_and_lift import best_push_yaw, geom, quat_yaw, tip_depth, yaw_quat
 
 HALF = 0.02  # m, block half-size
 TARGET_HALF = 0.045  # m, half side of the target square
 SUCCESS_RADIUS = 0.03  # m
-PUSH_Z = TABLE_TOP_Z + 0.018  # TCP height while pushing (fingertips ~5 mm above the table)
+TIP_CLEARANCE = 0.006  # m between the closed fingertips and the table while pushing
 CORRECT_MIN = 0.012  # m, remaining error below which the correction push is skipped
 # Push starts must stay where every arm reaches down to the table (the Panda's reach at table height
 # ends near x = 0.12); the seed rejects block positions whose push would start beyond START_X_MAX.
@@ -89,21 +89,27 @@ class SlideBlockToTarget(Task):
         return f"err={np.linalg.norm(sim.body_pos('block')[:2] - self._target(sim)) * 100:.1f}cm"
 
     # ------------------------------------------------------------------ plan
+    @staticmethod
+    def _push_z(sim) -> float:
+        """TCP height while pushing: the closed fingertips just above the table."""
+        return TABLE_TOP_Z + max(tip_depth(sim), 0.008) + TIP_CLEARANCE
+
     def _push(self, sim, block_xy: np.ndarray, block_yaw: float):
         """Start and end TCP poses of a push moving the block from `block_xy` onto the target."""
         target = self._target(sim)
+        z = self._push_z(sim)
         d = target - block_xy
         dist = float(np.linalg.norm(d))
         d = d / max(dist, 1e-9)
         heading = float(np.arctan2(d[1], d[0]))
         # Push with the fingers' broad side; `finger`: how far they reach ahead of the TCP.
-        _, quat, finger = best_push_yaw(sim, heading, z_max=TABLE_TOP_Z + 2 * HALF - PUSH_Z)
+        _, quat, finger = best_push_yaw(sim, heading, z_max=TABLE_TOP_Z + 2 * HALF - z)
         rel = heading - block_yaw
         reach = HALF * (abs(np.cos(rel)) + abs(np.sin(rel)))  # block extent along d
         block_back = 0.5 * (reach + HALF)  # it turns face-on while pushed
         start = block_xy - d * (reach + finger + 0.03)
         end = target - d * (block_back + finger - 0.004)
-        return (Pose((start[0], start[1], PUSH_Z), quat), Pose((end[0], end[1], PUSH_Z), quat))
+        return (Pose((start[0], start[1], z), quat), Pose((end[0], end[1], z), quat))
 
     def plan(self, sim) -> list:
         xy = sim.body_pos("block")[:2]
@@ -111,27 +117,30 @@ class SlideBlockToTarget(Task):
         memo: dict = {}
 
         def correction(s):
+            """The correction push, planned once from the block's pose when its first step starts."""
             if "start" not in memo:
                 bxy = s.body_pos("block")[:2]
-                memo["start"], memo["end"] = self._push(s, bxy, quat_yaw(s.body_quat("block")))
-                if np.linalg.norm(bxy - self._target(s)) < CORRECT_MIN or memo["start"].pos[0] > START_X_MAX + 0.04:
-                    memo["start"] = memo["end"] = Pose(*s.tcp_pose())  # accurate enough, or out of reach
+                start, end = self._push(s, bxy, quat_yaw(s.body_quat("block")))
+                memo.update(start=start, end=end, above=start.offset(dz=0.08))
+                if np.linalg.norm(bxy - self._target(s)) < CORRECT_MIN or start.pos[0] > START_X_MAX + 0.04:
+                    here = Pose(*s.tcp_pose())  # accurate enough (or out of reach): stay put
+                    memo.update(start=here, end=here, above=here)
             return memo
 
         def retreat(s):
             p, q = s.tcp_pose()
-            back = p[:2] - (self._target(s) - p[:2]) / max(np.linalg.norm(self._target(s) - p[:2]), 1e-9) * 0.03
-            return Pose((back[0], back[1], PUSH_Z + 0.06), q)
+            back = p[:2] - (self._target(s) - p[:2]) / max(np.linalg.norm(self._target(s) - p[:2]), 1e-9) * 0.01
+            return Pose((back[0], back[1], self._push_z(s) + 0.06), q)
 
         return [
             Grip(1.0, 0.4, label="close"),
             MoveFree(start.offset(dz=0.08), label="above-start"),
-            MoveLinear(start, speed=0.06, label="descend"),
-            MoveLinear(end, speed=0.05, label="push", contact_ok=("block",)),
-            MoveLinear(retreat, speed=0.06, label="retreat", contact_ok=("block",)),
-            MoveFree(lambda s: correction(s)["start"].offset(dz=0.08), label="above-correction"),
-            MoveLinear(lambda s: correction(s)["start"], speed=0.06, label="descend-correction"),
-            MoveLinear(lambda s: correction(s)["end"], speed=0.04, label="push-correction", contact_ok=("block",)),
-            MoveLinear(lambda s: Pose(*s.tcp_pose()).offset(dz=0.06), speed=0.06, label="lift-off",
+            MoveLinear(start, speed=0.08, label="descend"),
+            MoveLinear(end, speed=0.06, label="push", contact_ok=("block",)),
+            MoveLinear(retreat, speed=0.08, label="retreat", contact_ok=("block",)),
+            MoveFree(lambda s: correction(s)["above"], label="above-correction"),
+            MoveLinear(lambda s: correction(s)["start"], speed=0.08, label="descend-correction"),
+            MoveLinear(lambda s: correction(s)["end"], speed=0.05, label="push-correction", contact_ok=("block",)),
+            MoveLinear(lambda s: Pose(*s.tcp_pose()).offset(dz=0.06), speed=0.08, label="lift-off",
                        contact_ok=("block",)),
         ]
