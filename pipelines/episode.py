@@ -33,10 +33,6 @@ def check_fps(fps: int) -> int:
     return int(fps)
 
 
-def scene_id(task: str, variation: int, seed: int) -> str:
-    return f"{task}/v{variation}/s{seed}"
-
-
 def scene_rng(task: str, variation: int, seed: int, stream: int) -> np.random.Generator:
     """Random stream `stream` of a scene, independent of the robot (0 objects, 1 camera, 2 planner)."""
     return np.random.default_rng([seed, variation, zlib.crc32(task.encode()), stream])

@@ -21,8 +21,9 @@ import multiprocessing as mp
 import numpy as np
 
 from pipelines.camera import CameraSpec
-from pipelines.episode import EpisodeResult, EpisodeSpec, SceneCache, check_fps, record_episode, scene_id
+from pipelines.episode import EpisodeResult, EpisodeSpec, SceneCache, check_fps, record_episode
 from pipelines.robots import get_robot
+from pipelines.store import scene_id
 from pipelines.tasks import get_task
 
 FORMAT_VERSION = 1
@@ -114,18 +115,6 @@ def load_config(path: str, **overrides) -> GenerateConfig:
     return cfg
 
 
-def package_versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for name in ("demo-jepa", "mujoco", "robosuite", "mink", "ompl", "zarr", "numpy"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = None
-    return out
-
-
 def store_attrs(cfg: GenerateConfig) -> dict:
     return {
         "format": "djepa-episodes",
@@ -136,7 +125,6 @@ def store_attrs(cfg: GenerateConfig) -> dict:
         "control_hz": 20,
         "camera": cfg.camera.to_attrs(),
         "config": cfg.identity(),
-        "packages": package_versions(),
         "conventions": {
             "frame": "world, metres",
             "orientation": "quaternion wxyz (MuJoCo order) in eef_pose/object_pose; extrinsic xyz Euler in state",

@@ -63,7 +63,7 @@ REQUIRED_META = ("task", "variation", "seed", "length", "success", "scene_id")
 _META_TYPES = {"task": str, "variation": int, "seed": int, "length": int, "success": bool, "scene_id": str}
 # Data keys with a fixed dtype (others keep the dtype of the first episode written).
 CANONICAL_DTYPES = {"state": np.float32, "action": np.float32, "sim_state": np.float64}
-_PACKAGES = ("demo-jepa", "numpy", "zarr", "mujoco", "robosuite", "mink", "av")
+_PACKAGES = ("demo-jepa", "numpy", "zarr", "mujoco", "robosuite", "mink", "ompl", "av")
 
 _COMPRESSOR = ZstdCodec(level=3)
 _IMAGE_CHUNK_BYTES = 8 << 20   # rgb-like arrays: at most 32 frames and ~8 MiB per chunk
