@@ -22,6 +22,7 @@ from pipelines.robots import RobotSpec, get_robot
 TABLE_TOP_Z = 0.8  # m, height of the table surface
 TABLE_SIZE = (0.9, 1.2, 0.05)  # m, full x, y, thickness
 CAMERA_NAME = "djepa_cam"
+ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_", "fixed_mount0_")
 HIDDEN_GROUP = 3  # geom group of robosuite's collision geoms (not rendered)
 PHYSICS_DT = 0.002  # s
 SERVO_HZ = 6.0  # natural frequency of the joint position servos
@@ -91,6 +92,10 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     _merge_snippet(world, task.mjcf(variation))
     ET.SubElement(world.worldbody, "camera", name=CAMERA_NAME, pos="1 0 1.5", quat="1 0 0 0", fovy="45")
 
+    # Gravity compensation must be in the MJCF: MuJoCo only applies it to bodies flagged at compile time.
+    for body in world.worldbody.iter("body"):
+        if body.get("name", "").startswith(ROBOT_PREFIXES):
+            body.set("gravcomp", "1")
     xml = world.get_xml()
     model = mujoco.MjModel.from_xml_string(xml)
     for g in hidden:
@@ -115,7 +120,7 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     grip_joints = sorted({int(model.actuator_trnid[i, 0]) for i in grip_act})
 
     robot_bodies = np.array(
-        [b for b in range(model.nbody) if name(mujoco.mjtObj.mjOBJ_BODY, b).startswith(("robot0_", "gripper0_", "mount0_", "fixed_mount0_"))]
+        [b for b in range(model.nbody) if name(mujoco.mjtObj.mjOBJ_BODY, b).startswith(ROBOT_PREFIXES)]
     )
     robot_geoms = np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in set(robot_bodies.tolist())])
     gripper_geoms = np.array(
@@ -256,7 +261,8 @@ def _merge_snippet(world, snippet: str) -> None:
 
 
 def _make_arm_servos(model: mujoco.MjModel, arm_joints, arm_act, robot_bodies, home: np.ndarray) -> None:
-    """Turn the arm's torque motors into PD position servos with gravity compensation."""
+    """Turn the arm's torque motors into PD position servos (gravity is compensated by the bodies'
+    `gravcomp` flag, set in the MJCF)."""
     data = mujoco.MjData(model)
     data.qpos[model.jnt_qposadr[arm_joints]] = home
     mujoco.mj_forward(model, data)
@@ -279,4 +285,3 @@ def _make_arm_servos(model: mujoco.MjModel, arm_joints, arm_act, robot_bodies, h
         model.actuator_ctrllimited[a] = 1
         model.actuator_forcerange[a] = torque_limit
         model.actuator_forcelimited[a] = 1
-    model.body_gravcomp[robot_bodies] = 1.0

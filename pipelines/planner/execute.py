@@ -118,7 +118,8 @@ class Executor:
             raise TypeError(f"unknown plan step {step!r}")
 
     def _prepare_checker(self, contact_ok: tuple[str, ...] = ()) -> None:
-        self.kin.snapshot(self.sim.data.qpos)
+        d = self.sim.data
+        self.kin.snapshot(d.qpos, d.mocap_pos, d.mocap_quat)
         allowed = []
         for body in contact_ok:
             allowed.extend(self.sim.body_geoms(body).tolist())

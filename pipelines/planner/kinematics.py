@@ -24,9 +24,12 @@ class Kinematics:
         self.checked_geoms = self._arm_and_gripper_geoms()
         self.allowed: set[int] = set()
 
-    def snapshot(self, qpos: np.ndarray) -> None:
-        """Freeze the non-arm state (objects, gripper, articulated parts) at `qpos`."""
+    def snapshot(self, qpos: np.ndarray, mocap_pos: np.ndarray | None = None, mocap_quat: np.ndarray | None = None) -> None:
+        """Freeze the non-arm state (objects, gripper, articulated parts, mocap bodies) at `qpos`."""
         self.data.qpos[:] = qpos
+        if mocap_pos is not None:
+            self.data.mocap_pos[:] = mocap_pos
+            self.data.mocap_quat[:] = mocap_quat
 
     def allow(self, geoms) -> None:
         """Geoms the arm may touch (the object being pushed or held); replaces the previous set."""

@@ -2,12 +2,13 @@
 
 Scene: a TV remote (free body `remote`) lying on the table with two channel buttons (child bodies on
 vertical slide joints `remote_up_joint` / `remote_down_joint`, 5 mm of travel) among decorative
-keys, and a TV on a stand at the back of the table (a fixed prop). The channel buttons are
-snap-action (bistable) push buttons: an over-centre spring -- a compressed tendon spring from the
-button to an anchor beside it at mid-travel -- holds a button up until it is pushed past mid-travel
-and then snaps it down and holds it there, so a press stays in the simulator state. The variation sets which button is the target and
-the remote's colour; the seed sets the remote's position and yaw. Success: the target button is
-pressed more than 3 mm and the other one is not.
+keys, and a TV on a stand at the back of the table (a fixed prop) whose screen shows the requested
+step ("+" or "-", as marked on the buttons). The channel buttons are snap-action (bistable) push
+buttons: an over-centre spring -- a compressed tendon spring from the button to an anchor beside it
+at mid-travel -- holds a button up until it is pushed past mid-travel and then snaps it down and
+holds it there, so a press stays in the simulator state. The variation sets which button is the
+target and the remote's colour; the seed sets the remote's position and yaw. Success: the target
+button is pressed more than 3 mm and the other one is not.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pipelines.tasks.lift import fmt, quat_yaw, sample_reachable, tip_offset, tw
 
 REMOTE = (0.085, 0.026, 0.009)  # half sizes (m)
 BUTTON_R, BUTTON_UP, TRAVEL = 0.0095, 0.005, 0.005  # radius, height above the remote top, travel (m)
-BUTTON_X = {"up": 0.032, "down": -0.006}  # button centres along the remote (m, local x)
+BUTTON_X = {"up": 0.036, "down": -0.010}  # button centres along the remote (m, local x)
 PRESSED = 0.003  # m of travel that counts as pressed
 # Snap action: a compressed spring (tendon of rest length SNAP_L0) from the button to an anchor SNAP_DX
 # to the side at mid-travel pushes the button away from mid-travel, to whichever end it is nearer.
@@ -58,8 +59,8 @@ class ChangeChannel(Task):
                                material="remote_mark_mat")  # "+" on channel up, "-" on channel down
             buttons += f"""
       <body name="remote_button_{key}" pos="{bx:g} 0 {hz:g}">
-        <joint name="remote_{key}_joint" type="slide" axis="0 0 1" range="{-TRAVEL:g} 0" damping="0.5" solreflimit="0.005 1"
-               armature="0.02"/>
+        <joint name="remote_{key}_joint" type="slide" axis="0 0 1" range="{-TRAVEL:g} 0" damping="0.5"
+               solreflimit="0.005 1" armature="0.02"/>
         <site name="remote_{key}_pin" pos="0 0 0" size="0.001" rgba="0 0 0 0" group="3"/>
         {twin_geom(f"remote_button_{key}_cap", "cylinder", (BUTTON_R, h), (0, 0, BUTTON_UP - h),
                    material=f"remote_{key}_mat", phys='mass="0.005" friction="1 0.005 0.0001"')}
@@ -81,6 +82,9 @@ class ChangeChannel(Task):
             f'rgba="0 0 0 0" group="3"><site site="remote_{key}_anchor"/><site site="remote_{key}_pin"/></spatial>'
             for key in BUTTON_X)
         tvx, tvy = TV_POS
+        # the TV shows the requested channel step: "+" for up, "-" for down (as on the buttons)
+        tv_plus = (visual_geom("tv_sign_bar2", "box", (0.0005, 0.008, 0.035), (-0.017, 0, 0.18),
+                               material="remote_mark_mat") if p["target"] == "up" else "")
         return f"""<mujoco>
   <asset>
     <material name="remote_mat" rgba="{fmt(p['remote'])}" specular="0.3" shininess="0.3"/>
@@ -102,11 +106,13 @@ class ChangeChannel(Task):
       {keys}
       {buttons}
     </body>
-    <body name="tv" pos="{tvx:g} {tvy:g} {TABLE_TOP_Z:g}" euler="0 0 {np.arctan2(-tvy, -(tvx + 0.61)):g}">
+    <body name="tv" pos="{tvx:g} {tvy:g} {TABLE_TOP_Z:g}" euler="0 0 {np.arctan2(tvy, tvx + 0.61):g}">
       {twin_geom("tv_foot", "box", (0.05, 0.08, 0.006), (0, 0, 0.006), material="tv_body_mat")}
       {twin_geom("tv_neck", "box", (0.012, 0.02, 0.04), (0.01, 0, 0.05), material="tv_body_mat")}
       {twin_geom("tv_panel", "box", (0.015, 0.16, 0.10), (0.0, 0, 0.18), material="tv_body_mat")}
       {visual_geom("tv_screen", "box", (0.001, 0.15, 0.09), (-0.0155, 0, 0.18), material="tv_screen_mat")}
+      {visual_geom("tv_sign_bar", "box", (0.0005, 0.035, 0.008), (-0.017, 0, 0.18), material="remote_mark_mat")}
+      {tv_plus}
     </body>
   </worldbody>
   <tendon>{tendons}</tendon>
@@ -131,7 +137,9 @@ class ChangeChannel(Task):
     def plan(self, sim) -> list:
         target, _ = self._target(sim)
         top = sim.site_pos(f"remote_button_{target}_top")
-        yaw = symmetric_yaw(quat_yaw(sim.body_quat("remote")), np.pi / 2)
+        # the closed fingers' narrow side (across the closing axis) along the remote, so that only the
+        # target button is under them
+        yaw = symmetric_yaw(quat_yaw(sim.body_quat("remote")), np.pi)
         quat = down_quat(sim, yaw)
         tip = tip_offset(sim, closed=True)
         # fingertips 1 mm below the remote's top face: the button is fully pressed

@@ -1,7 +1,9 @@
 """RLBench close_laptop_lid: push the open laptop lid shut.
 
 Scene: a laptop (free body: base with keyboard and touchpad) whose lid is a child body on a hinge
-(`laptop_hinge`, 0 = closed, positive opens, friction hinge that holds the lid where it is left).
+(`laptop_hinge`, 0 = closed, positive opens), a friction hinge that holds the lid where it is left
+(MuJoCo's dry friction is a soft constraint that lets a loaded joint creep; a stiff friction
+constraint and some armature keep the creep of the open lid below 0.1 deg in 10 s).
 The keyboard faces the robot; the variation sets the laptop's colour and size; the seed sets the
 laptop's position, its yaw (+-20 deg about facing the robot) and the lid's opening (95-112 deg, so
 the lid leans back past vertical). Success: the hinge angle is below 10 deg.
@@ -67,7 +69,7 @@ class CloseLaptopLid(Task):
                    material="laptop_pad_mat")}
       <body name="laptop_lid" pos="{D / 2:g} 0 {BASE_T:g}">
         <joint name="laptop_hinge" type="hinge" axis="0 1 0" range="0 2.1" damping="0.05"
-               frictionloss="0.15" armature="0.002"/>
+               frictionloss="0.15" armature="0.02" solreffriction="0.004 1" solimpfriction="0.99 0.999 0.001"/>
         {twin_geom("laptop_lid_shell", "box", (D / 2, W / 2, LID_T / 2), (-D / 2, 0, LID_T / 2),
                    material="laptop_shell_mat", phys=lid_phys)}
         {visual_geom("laptop_screen", "box", (D / 2 - 0.012, W / 2 - 0.012, 0.0005), (-D / 2, 0, -0.0004),

@@ -1,22 +1,23 @@
 """robosuite's Door: turn the handle and pull the door open.
 
-Mirrors `robosuite/environments/manipulation/door.py` (robosuite 1.5.2):
+Mirrors `robosuite/environments/manipulation/door.py` of robosuite 1.5.2:
 
-- object (`Door._load_model`): `DoorObject(name="Door", friction=0.0, damping=0.1, lock=use_latch)`,
-  robosuite's own model (`objects/door_lock.xml`, or `objects/door.xml` without the latch): a frame
-  of two posts, a panel on a hinge (`Door_hinge`, range [0, 0.4] rad) and a lever handle on a
-  spring-loaded latch joint (`Door_latch_joint`, stiffness 1, range +-1.57 rad) whose latch tip
-  catches behind the frame post until the handle is turned;
-- placement (`UniformRandomSampler(x_range=[0.07, 0.09], y_range=[-0.01, 0.01],
-  rotation=(-pi/2 - 0.25, -pi/2), rotation_axis="z", reference_pos=table_offset)`, with
-  `table_offset = (-0.2, -0.35, 0.8)` and the robot base at x = -0.56): robosuite moves the door's
-  fixed root body (`model.body_pos/quat` in `Door._reset_internal`). We keep the same pose relative
-  to the robot base (our base is at x = -0.61, so the reference is (-0.25, -0.35, 0.8)) and make the
-  root body a mocap body, so that the seed sets its pose in the simulator state and one compiled
-  model serves every seed;
-- success (`Door._check_success`): `hinge_qpos > 0.3`.
+- object (`Door._load_model`, l. 295): `DoorObject(name="Door", friction=0.0, damping=0.1,
+  lock=use_latch)`, robosuite's own model (`models/assets/objects/door_lock.xml`, or `door.xml`
+  without the latch): a frame of two posts, a panel on a hinge (`Door_hinge`, range [0, 0.4] rad)
+  and a lever handle on a spring-loaded latch joint (`Door_latch_joint`, stiffness 1, range
+  +-1.57 rad) whose latch tip catches behind the frame post until the lever is turned by ~1.3 rad.
+- placement (l. 307-318): `UniformRandomSampler(x_range=[0.07, 0.09], y_range=[-0.01, 0.01],
+  rotation=(-pi/2 - 0.25, -pi/2), rotation_axis="z", reference_pos=table_offset)` with
+  `table_offset = (-0.2, -0.35, 0.8)` (l. 177); the door's bottom on the table (z = 0.8 + 0.3).
+  robosuite moves the door's fixed root body (`model.body_pos/quat`, `Door._reset_internal`,
+  l. 407-423). We keep the same pose relative to the robot base (robosuite's base is at x = -0.56
+  for its 0.8 m table, ours at -0.61, so the reference is (-0.25, -0.35, 0.8)), and the root body
+  is a mocap body, so the seed sets its pose in the simulator state (`mocap_pos/quat`, part of
+  MuJoCo's integration state) and one compiled model serves every seed.
+- success (`Door._check_success`, l. 425-433): `hinge_qpos > 0.3`.
 
-Variations: robosuite's `use_latch` (True is robosuite's default) and the panel's wood.
+Variations: robosuite's `use_latch` (True, robosuite's default, or False) and the panel's wood.
 """
 
 from __future__ import annotations
@@ -73,8 +74,8 @@ class Door(Task):
         # default pose: the middle of the sampling ranges
         body.set("pos", " ".join(f"{v:g}" for v in self._pose(0.5, 0.5, 0.5)[0]))
         body.set("quat", " ".join(f"{v:g}" for v in self._pose(0.5, 0.5, 0.5)[1]))
-        for g in body.iter("geom"):
-            if g.get("name") == "Door_panel_visual":
+        for g in body.iter("geom"):  # the panel's visible geom (door_lock.xml has a visual twin, door.xml not)
+            if g.get("material") == "Door_MatDarkWood":
                 g.set("material", f"Door_{p['panel']}")
         ET.SubElement(root, "worldbody").append(body)
         return ET.tostring(root, encoding="unicode")
@@ -118,17 +119,21 @@ class Door(Task):
         return p, R.as_matrix()
 
     def plan(self, sim) -> list:
+        """Grasp the lever from the front, turn it (latch variations) by rotating the grasp about the
+        latch axis, pull the door open by rotating it about the hinge axis (chords of both arcs),
+        let the lever back, release and back off. Axes are read from the simulator."""
         p0, R0 = self.grasp_frame(sim)
         n = -sim.data.xmat[sim.body_id("Door_latch")].reshape(3, 3)[:, 1]
-        jl, jh = sim.data.joint("Door_hinge"), None
-        hinge = (sim.data.joint("Door_hinge").xanchor.copy(), sim.data.joint("Door_hinge").xaxis.copy())
+        j = sim.data.joint("Door_hinge")
+        hinge = (j.xanchor.copy(), j.xaxis.copy())
         latch = None
         if self.params(sim.scene.variation)["latch"]:
             j = sim.data.joint("Door_latch_joint")
             latch = (j.xanchor.copy(), j.xaxis.copy())
-        del jl, jh
 
         def pose(theta: float, phi: float, back: float = 0.0) -> Pose:
+            """The grasp with the lever turned by `theta`, the door opened by `phi` (rad), backed off
+            `back` m along the door's outward normal."""
             p, R = p0 + back * n, Rotation.from_matrix(R0)
             if latch is not None and theta:
                 r = Rotation.from_rotvec(latch[1] * theta)

@@ -1,19 +1,25 @@
 """robosuite's Lift: pick the cube up off the table.
 
-Mirrors `robosuite/environments/manipulation/lift.py` (robosuite 1.5.2):
+Mirrors `robosuite/environments/manipulation/lift.py` of robosuite 1.5.2:
 
-- object (`Lift._load_model`): `BoxObject(name="cube", size_min=[0.020]*3, size_max=[0.022]*3,
-  rgba=[1, 0, 0, 1], material=redwood)` with the `WoodRed` texture; we build the same robosuite
-  object, and the variation fixes the half-sizes (inside robosuite's [0.020, 0.022] m range) and the
-  wood texture;
-- placement (`UniformRandomSampler(x_range=[-0.03, 0.03], y_range=[-0.03, 0.03], rotation=None,
-  reference_pos=table_offset, z_offset=0.01)`): x, y uniform in +-3 cm of the table centre, yaw
-  uniform in [0, 2 pi), bottom 1 cm above the table top;
-- success (`Lift._check_success`): `cube_height > table_height + 0.04`, the cube body's z above the
-  table top (`table_offset[2]` = 0.8, our TABLE_TOP_Z) plus 4 cm.
+- object (`Lift._load_model`, l. 311): `BoxObject(name="cube", size_min=[0.020]*3,
+  size_max=[0.022]*3, rgba=[1, 0, 0, 1], material=redwood)` with the `WoodRed` texture. We build
+  the same robosuite object; its size, which robosuite draws per model load, is fixed by the
+  variation (half-sizes inside [0.020, 0.022] m), as is its wood texture.
+- placement (l. 325-336): `UniformRandomSampler(x_range=[-0.03, 0.03], y_range=[-0.03, 0.03],
+  rotation=None, reference_pos=table_offset, z_offset=0.01)`, `table_offset = (0, 0, 0.8)` (l. 183):
+  x, y uniform within 3 cm of the table centre, yaw uniform in [0, 2 pi), the cube's bottom 1 cm
+  above the table top (it drops onto the table while settling, as in robosuite).
+- success (`Lift._check_success`, l. 433-444): `cube_height > table_height + 0.04`, i.e. the cube
+  body's z above the table top (0.8 = our TABLE_TOP_Z) plus 4 cm.
 
-This module also holds the helpers shared by the robosuite mirrors (`stack`, `door`): building a
-robosuite object's MJCF, robosuite's wood materials, and robosuite's exact `_check_grasp`.
+The table differs (ours is 0.9 x 1.2 m, robosuite's 0.8 x 0.8 m), so the robot base is 5 cm further
+back (x = -0.61 instead of -0.56); object ranges are kept relative to the table centre, as robosuite
+defines them.
+
+This module also holds helpers shared by this package's task modules: robosuite objects as MJCF
+snippets, robosuite's exact contact and grasp checks (`_check_grasp`), MJCF geom builders, planar
+placement within every arm's reach, the gripper's fingertip offset, and a top-down pick.
 """
 
 from __future__ import annotations
@@ -76,7 +82,7 @@ def hide_collision_geoms(body: ET.Element) -> ET.Element:
     return body
 
 
-def rs_snippet(*objs, extra_assets: str = "", extra_bodies: str = "") -> str:
+def rs_snippet(*objs) -> str:
     """A `<mujoco>` snippet holding robosuite objects' assets and bodies (absolute asset paths)."""
     root = ET.Element("mujoco")
     asset = ET.SubElement(root, "asset")
@@ -85,12 +91,6 @@ def rs_snippet(*objs, extra_assets: str = "", extra_bodies: str = "") -> str:
         for child in obj.asset:
             asset.append(child)
         world.append(hide_collision_geoms(obj.get_obj()))
-    if extra_assets:
-        for child in ET.fromstring(f"<asset>{extra_assets}</asset>"):
-            asset.append(child)
-    if extra_bodies:
-        for child in ET.fromstring(f"<worldbody>{extra_bodies}</worldbody>"):
-            world.append(child)
     return ET.tostring(root, encoding="unicode")
 
 
@@ -204,9 +204,10 @@ def quat_yaw(q) -> float:
 
 def tip_offset(sim, closed: bool = True) -> float:
     """How far (m) the gripper's colliding geoms reach beyond the TCP along its approach axis (the
-    fingertips), with the gripper closed (or open), from the arm's current configuration."""
-    import itertools
+    fingertips), with the gripper closed (or open).
 
+    Measured on a scratch copy of the scene with the arm at home and the gripper driven closed (or
+    open) for 1 s, so that linkage grippers' passive joints are where the actuator puts them."""
     import mujoco
 
     key = f"tip_offset_{'closed' if closed else 'open'}"
@@ -214,28 +215,72 @@ def tip_offset(sim, closed: bool = True) -> float:
         return sim.scene.info[key]
     m, s = sim.model, sim.scene
     d = mujoco.MjData(m)
-    d.qpos[:] = sim.data.qpos
-    d.qpos[s.grip_qpos] = s.info["grip_q_closed" if closed else "grip_q_open"]
+    d.qpos[s.arm_qpos] = s.home_qpos
+    d.ctrl[s.arm_act] = s.home_qpos
+    d.ctrl[s.grip_act] = s.grip_ctrl_closed if closed else s.grip_ctrl_open
+    mujoco.mj_step(m, d, nstep=int(1.0 / m.opt.timestep))
     mujoco.mj_kinematics(m, d)
     tcp, axis = d.site_xpos[s.tcp_site], d.site_xmat[s.tcp_site].reshape(3, 3)[:, 2]
     reach = 0.0
     for g in s.gripper_geoms:
         if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
             continue
-        c, h = m.geom_aabb[g][:3], m.geom_aabb[g][3:]
-        R = d.geom_xmat[g].reshape(3, 3)
-        for sign in itertools.product((-1, 1), repeat=3):
-            reach = max(reach, float((d.geom_xpos[g] + R @ (c + np.array(sign) * h) - tcp) @ axis))
+        reach = max(reach, _support(m, d, g, axis) - float(tcp @ axis))
     s.info[key] = reach
     return reach
 
 
+def _support(m, d, g: int, a: np.ndarray) -> float:
+    """max over the points x of geom `g` of x . a (exact for meshes and MuJoCo's primitives)."""
+    import itertools
+
+    import mujoco
+
+    R, p, size = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g], m.geom_size[g]
+    al = R.T @ a  # direction in the geom frame
+    t = m.geom_type[g]
+    if t == mujoco.mjtGeom.mjGEOM_MESH:
+        mid = m.geom_dataid[g]
+        verts = m.mesh_vert[m.mesh_vertadr[mid]: m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+        return float(p @ a + (verts @ al).max())
+    if t == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return float(p @ a + size[0])
+    if t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return float(p @ a + abs(al[2]) * size[1] + size[0])
+    if t == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return float(p @ a + abs(al[2]) * size[1] + size[0] * np.hypot(al[0], al[1]))
+    if t == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        return float(p @ a + np.linalg.norm(size * al))
+    if t == mujoco.mjtGeom.mjGEOM_BOX:
+        return float(p @ a + np.abs(size * al).sum())
+    c, h = m.geom_aabb[g][:3], m.geom_aabb[g][3:]  # anything else: its bounding box
+    return float(max((p + R @ (c + np.array(sg) * h)) @ a for sg in itertools.product((-1, 1), repeat=3)))
+
+
+def clear_yaw(sim, pos, candidates, avoid=(), reach: float = 0.05) -> float:
+    """Of the gripper yaws `candidates` (rad), the one whose open fingers (tips `reach` m from the TCP
+    along the closing axis) stay furthest from the bodies `avoid` (their centres, horizontally)."""
+    candidates = list(candidates)
+    if not avoid:
+        return float(candidates[0])
+    others = [sim.body_pos(b)[:2] - np.asarray(pos)[:2] for b in avoid]
+
+    def clearance(yaw: float) -> float:
+        c = np.array([-np.sin(yaw), np.cos(yaw)])  # closing axis: world y at yaw 0
+        return min(min(np.linalg.norm(v - reach * c), np.linalg.norm(v + reach * c)) for v in others)
+
+    return float(max(candidates, key=clearance))
+
+
 def pick_steps(sim, body: str, grasp_z_offset: float = 0.0, yaw_period: float = np.pi / 2,
-               lift_to: float = 0.12, approach: float = 0.10) -> list:
+               lift_to: float = 0.12, approach: float = 0.10, avoid: tuple[str, ...] = ()) -> list:
     """Top-down pick of free body `body`: pre-grasp above it, descend, close, lift to `lift_to` m
-    above the table."""
+    above the table. Of the object's symmetric grasp yaws, the one keeping the open fingers away
+    from the bodies `avoid` is used."""
     pos = sim.body_pos(body)
-    yaw = symmetric_yaw(quat_yaw(sim.body_quat(body)), yaw_period)
+    yaw0 = quat_yaw(sim.body_quat(body))
+    candidates = [symmetric_yaw(yaw0 + k * yaw_period, np.pi) for k in range(int(round(np.pi / yaw_period)))]
+    yaw = clear_yaw(sim, pos, candidates, avoid)
     grasp = grasp_pose(sim, pos + np.array([0.0, 0.0, grasp_z_offset]), yaw)
     return [
         Grip(0.0, 0.3, label="open"),

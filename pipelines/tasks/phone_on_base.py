@@ -3,9 +3,10 @@
 Scene: a handset (free body `phone`) lying flat on the table and a base station (free body
 `phone_base`, heavy) with a cradle: a recess bounded by low walls that takes the handset lying flat,
 with 1.2 cm of clearance on every side. The variation sets the colours and the handset's size; the
-seed places both (uniform positions within every arm's reach, at least 17 cm apart, handset yaw uniform over half a turn, base
-yaw within +-45 deg). Success: the handset rests in the cradle -- its centre within 2 cm (horizontal)
-of the cradle centre, lying on the cradle floor and touching the base -- and is not held.
+seed places both (uniform positions within every arm's reach, at least 17 cm apart, handset yaw
+uniform over half a turn, base yaw within +-45 deg). Success: the handset rests in the cradle -- its
+centre within 2 cm (horizontal) of the cradle centre, lying on the cradle floor and touching the
+base -- and is not held.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ class PhoneOnBase(Task):
     <body name="phone" pos="-0.05 -0.12 {TABLE_TOP_Z + hz:g}">
       <freejoint name="phone_joint"/>
       {twin_geom("phone_body", "box", (hx, hy, hz), material="phone_mat", phys=phys)}
-      {visual_geom("phone_screen", "box", (hx * 0.22, hy * 0.7, 0.0006), (hx * 0.45, 0, hz), material="phone_screen_mat")}
+      {visual_geom("phone_screen", "box", (hx * 0.22, hy * 0.7, 0.0006), (hx * 0.45, 0, hz),
+                   material="phone_screen_mat")}
       {keys}
     </body>
   </worldbody>

@@ -16,8 +16,8 @@ from scipy.spatial.transform import Rotation
 from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
-from pipelines.tasks.base import Task, down_quat, grasp_pose
-from pipelines.tasks.lift import fmt, sample_reachable, tip_offset, twin_geom
+from pipelines.tasks.base import Task, grasp_pose
+from pipelines.tasks.lift import clear_yaw, fmt, sample_reachable, tip_offset, twin_geom
 
 BIN_IN, BIN_H, BIN_T = 0.075, 0.10, 0.006  # inner half width, wall height, wall thickness (m)
 TOMATO_R = 0.024
@@ -136,7 +136,8 @@ class PutRubbishInBin(Task):
             placed.append(xy)
         q = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi)).as_quat()
         r, t1, t2 = placed
-        sim.set_free_body("rubbish_joint", (r[0], r[1], TABLE_TOP_Z + RUBBISH_BOTTOM + 0.0005), (q[3], q[0], q[1], q[2]))
+        sim.set_free_body("rubbish_joint", (r[0], r[1], TABLE_TOP_Z + RUBBISH_BOTTOM + 0.0005),
+                          (q[3], q[0], q[1], q[2]))
         for k, t in ((1, t1), (2, t2)):
             sim.set_free_body(f"tomato{k}_joint", (t[0], t[1], TABLE_TOP_Z + TOMATO_R * 0.85 + 0.001))
 
@@ -151,10 +152,12 @@ class PutRubbishInBin(Task):
     def plan(self, sim) -> list:
         pos = sim.body_pos("rubbish")
         grasp_z = max(pos[2], TABLE_TOP_Z + tip_offset(sim, closed=False) + 0.006)
-        grasp = grasp_pose(sim, (pos[0], pos[1], grasp_z), 0.0)
+        # any yaw grasps the paper ball: keep the open fingers away from the tomatoes
+        yaw = clear_yaw(sim, pos, np.linspace(-np.pi / 2, np.pi / 2, 12, endpoint=False), ("tomato1", "tomato2"))
+        grasp = grasp_pose(sim, (pos[0], pos[1], grasp_z), yaw)
         c, _ = self._bin(sim)
         carry_z = TABLE_TOP_Z + BIN_H + 0.12
-        drop = Pose((c[0], c[1], TABLE_TOP_Z + BIN_H + 0.06), down_quat(sim, 0.0))
+        drop = Pose((c[0], c[1], TABLE_TOP_Z + BIN_H + 0.06), grasp.quat)
         return [
             Grip(0.0, 0.3, label="open"),
             MoveFree(grasp.offset(dz=0.10), label="pre-grasp"),

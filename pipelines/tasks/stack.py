@@ -1,20 +1,19 @@
 """robosuite's Stack: put cube A on top of cube B.
 
-Mirrors `robosuite/environments/manipulation/stack.py` (robosuite 1.5.2):
+Mirrors `robosuite/environments/manipulation/stack.py` of robosuite 1.5.2:
 
-- objects (`Stack._load_model`): `BoxObject(name="cubeA", size 0.02 m, rgba [1, 0, 0, 1],
+- objects (`Stack._load_model`, l. 357-370): `BoxObject(name="cubeA", size 0.02 m, rgba [1, 0, 0, 1],
   material=redwood)` and `BoxObject(name="cubeB", size 0.025 m, rgba [0, 1, 0, 1],
-  material=greenwood)` (fixed sizes); the variation picks the wood textures (robosuite's own pair
-  first);
-- placement (`UniformRandomSampler(mujoco_objects=[cubeA, cubeB], x_range=[-0.08, 0.08],
+  material=greenwood)` (fixed half-sizes); the variation picks the two wood textures (robosuite's
+  own pair first).
+- placement (l. 377-388): `UniformRandomSampler(mujoco_objects=[cubeA, cubeB], x_range=[-0.08, 0.08],
   y_range=[-0.08, 0.08], rotation=None, ensure_valid_placement=True, reference_pos=table_offset,
-  z_offset=0.01)`): cube A first, then cube B re-drawn (x, y) until the two horizontal radii do not
-  overlap (`norm(dxy) > rA + rB`); each then gets a yaw uniform in [0, 2 pi), bottoms 1 cm above the
-  table;
-- success (`Stack._check_success` -> `staged_rewards()[2] > 0`): cube A not grasped
-  (`_check_grasp(gripper, cubeA)`: both finger-pad groups touching it), cube A lifted
-  (`cubeA_height > table_height + 0.04`, so `r_lift > 0`) and cube A touching cube B
-  (`check_contact(cubeA, cubeB)`).
+  z_offset=0.01)`: cube A first (x, y, yaw), then cube B, its x, y re-drawn until the horizontal radii
+  do not overlap (`norm(dxy) > rA + rB`), then its yaw in [0, 2 pi); bottoms 1 cm above the table.
+- success (`Stack._check_success`, l. 485-493, via `staged_rewards`, l. 268-312): `r_stack > 0`, i.e.
+  cube A not grasped (`_check_grasp`: a geom of both finger-pad groups touching cube A), cube A
+  lifted (`cubeA_height > table_height + 0.04`, so `r_lift > 0`) and cube A touching cube B
+  (`check_contact(cubeA, cubeB)`). `staged_rewards` is reproduced with robosuite's constants.
 """
 
 from __future__ import annotations
@@ -99,7 +98,7 @@ class Stack(Task):
         return self.staged_rewards(sim)[2] > 0
 
     def plan(self, sim) -> list:
-        steps = pick_steps(sim, "cubeA_main", lift_to=0.14)
+        steps = pick_steps(sim, "cubeA_main", lift_to=0.14, avoid=("cubeB_main",))
 
         def above_b(sim, dz):
             # move the TCP so that cube A's centre (wherever it sits in the grasp) lands over B's
