@@ -15,7 +15,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, down_quat, grasp_pose, rgba
-from pipelines.tasks.pick_and_lift import geom
+from pipelines.tasks.common import twin_geom
 
 BALL_R = 0.024  # m
 RING_R = 0.055  # m, ring radius (to the centre of its tube)
@@ -59,19 +59,19 @@ class BasketballInHoop(Task):
         cx = ring_centre_offset()
         metal = 'friction="1 0.005 0.0001"'
         parts = [
-            geom("hoop_base", "box", (0.06, 0.07, 0.006), (0.0, 0, 0.006), material="hoop_frame_mat", phys=metal),
-            geom("hoop_pole", "cylinder", (0.012, (h + 0.1) / 2), (0, 0, (h + 0.1) / 2), material="hoop_frame_mat",
-                 phys=metal),
-            geom("hoop_board", "box", (0.005, 0.10, 0.065), (-0.012 - 0.005, 0, h + 0.05), material="hoop_board_mat",
-                 phys=metal),
-            geom("hoop_bracket", "box", (BOARD_GAP / 2 + 0.004, 0.01, 0.003), (-0.017 - BOARD_GAP / 2 - 0.004, 0, h),
-                 material="hoop_ring_mat", phys=metal),
+            twin_geom("hoop_base", "box", (0.06, 0.07, 0.006), (0.0, 0, 0.006), material="hoop_frame_mat", phys=metal),
+            twin_geom("hoop_pole", "cylinder", (0.012, (h + 0.1) / 2), (0, 0, (h + 0.1) / 2), material="hoop_frame_mat",
+                      phys=metal),
+            twin_geom("hoop_board", "box", (0.005, 0.10, 0.065), (-0.012 - 0.005, 0, h + 0.05),
+                      material="hoop_board_mat", phys=metal),
+            twin_geom("hoop_bracket", "box", (BOARD_GAP / 2 + 0.004, 0.01, 0.003),
+                      (-0.017 - BOARD_GAP / 2 - 0.004, 0, h), material="hoop_ring_mat", phys=metal),
         ]
         # The ring: capsules around a circle.
         seg = 2 * np.pi * RING_R / RING_SEGMENTS
         for k in range(RING_SEGMENTS):
             a = 2 * np.pi * (k + 0.5) / RING_SEGMENTS
-            parts.append(geom(
+            parts.append(twin_geom(
                 f"hoop_ring{k}", "capsule", (RING_TUBE, seg / 2), (cx + RING_R * np.cos(a), RING_R * np.sin(a), h),
                 material="hoop_ring_mat", phys=metal, extra=f'zaxis="{-np.sin(a):.6f} {np.cos(a):.6f} 0"',
             ))
@@ -80,13 +80,13 @@ class BasketballInHoop(Task):
         half_w = net_r * np.tan(np.pi / NET_SEGMENTS) + 0.001
         for k in range(NET_SEGMENTS):
             a = 2 * np.pi * k / NET_SEGMENTS
-            parts.append(geom(
+            parts.append(twin_geom(
                 f"hoop_net{k}", "box", (0.0015, half_w, NET_DEPTH / 2),
                 (cx + net_r * np.cos(a), net_r * np.sin(a), h - NET_DEPTH / 2), material="hoop_net_mat",
                 phys='friction="0.8 0.005 0.0001" solref="0.02 1"', extra=f'euler="0 0 {a:.6f}"',
             ))
-        parts.append(geom("hoop_net_floor", "cylinder", (net_r, 0.002), (cx, 0, h - NET_DEPTH), material="hoop_net_mat",
-                          phys='friction="1 0.005 0.0001" solref="0.02 1"'))
+        parts.append(twin_geom("hoop_net_floor", "cylinder", (net_r, 0.002), (cx, 0, h - NET_DEPTH),
+                               material="hoop_net_mat", phys='friction="1 0.005 0.0001" solref="0.02 1"'))
         body = "\n      ".join(parts)
         return f"""<mujoco>
   <asset>
@@ -103,7 +103,7 @@ class BasketballInHoop(Task):
     </body>
     <body name="ball" pos="-0.05 0 {TABLE_TOP_Z + BALL_R}">
       <freejoint name="ball_joint"/>
-      {geom("ball_geom", "sphere", (BALL_R,), material="ball_mat",
+      {twin_geom("ball_geom", "sphere", (BALL_R,), material="ball_mat",
             phys='mass="0.04" friction="1.2 0.01 0.0005" condim="6"')}
     </body>
   </worldbody>

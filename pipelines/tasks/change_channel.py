@@ -19,7 +19,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, down_quat, symmetric_yaw
-from pipelines.tasks.lift import fmt, quat_yaw, sample_reachable, tip_offset, twin_geom, visual_geom, yaw_quat
+from pipelines.tasks.common import fmt, quat_yaw, sample_reachable, tip_offset, twin_geom, visual_geom, yaw_quat
 
 REMOTE = (0.085, 0.026, 0.009)  # half sizes (m)
 BUTTON_R, BUTTON_UP, TRAVEL = 0.0095, 0.005, 0.005  # radius, height above the remote top, travel (m)

@@ -19,7 +19,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, rgba
-from pipelines.tasks.pick_and_lift import best_push_yaw, geom, hand_points, quat_yaw, yaw_quat
+from pipelines.tasks.common import best_push_yaw, hand_points, quat_yaw, twin_geom, yaw_quat
 
 WALL = 0.008  # m, wall thickness
 LID_T = 0.005  # m, half thickness of the lid
@@ -56,11 +56,11 @@ class CloseBox(Task):
         ]
         phys = 'friction="1 0.005 0.0001" mass="{m}"'
         walls_xml = "\n      ".join(
-            geom(n, "box", s, c, material="box_mat", phys=phys.format(m=m)) for n, s, c, m in walls
+            twin_geom(n, "box", s, c, material="box_mat", phys=phys.format(m=m)) for n, s, c, m in walls
         )
         L = 2 * hx + 0.004  # lid length from the hinge
-        lid = geom("lid_panel", "box", (L / 2, hy + 0.003, LID_T), (L / 2, 0, LID_T), material="lid_mat",
-                   phys=phys.format(m=0.12))
+        lid = twin_geom("lid_panel", "box", (L / 2, hy + 0.003, LID_T), (L / 2, 0, LID_T), material="lid_mat",
+                        phys=phys.format(m=0.12))
         return f"""<mujoco>
   <asset>
     <material name="box_mat" rgba="{rgba(p['box'])}" specular="0.2" shininess="0.1"/>

@@ -14,7 +14,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, rgba
-from pipelines.tasks.pick_and_lift import best_push_yaw, geom, quat_yaw, yaw_quat
+from pipelines.tasks.common import best_push_yaw, quat_yaw, twin_geom, yaw_quat
 
 PANEL_T = 0.008  # m, half thickness of the drawer's overlay front panel
 PULL_T = 0.002  # m, half thickness of the flat pull plate on the panel
@@ -67,10 +67,10 @@ class CloseDrawer(Task):
         ]
         phys = 'friction="1 0.005 0.0001" mass="{m}"'
         shell_xml = "\n      ".join(
-            geom(n, "box", s, c, material="cabinet_mat", phys=phys.format(m=m)) for n, s, c, m in shell
+            twin_geom(n, "box", s, c, material="cabinet_mat", phys=phys.format(m=m)) for n, s, c, m in shell
         )
         drawer_xml = "\n        ".join(
-            geom(n, "box", s, c, material=mat, phys=phys.format(m=m)) for n, s, c, m, mat in drawer
+            twin_geom(n, "box", s, c, material=mat, phys=phys.format(m=m)) for n, s, c, m, mat in drawer
         )
         return f"""<mujoco>
   <asset>

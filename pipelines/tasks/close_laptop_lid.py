@@ -20,7 +20,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, down_quat
-from pipelines.tasks.lift import fmt, quat_yaw, tip_offset, twin_geom, visual_geom, yaw_quat
+from pipelines.tasks.common import fmt, quat_yaw, tip_offset, twin_geom, visual_geom, yaw_quat
 
 CLOSED_BELOW = np.deg2rad(10.0)  # success threshold of the hinge angle
 OPEN_RANGE = (np.deg2rad(95.0), np.deg2rad(112.0))

@@ -31,7 +31,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, down_quat
-from pipelines.tasks.lift import hide_collision_geoms, rs_import, yaw_quat
+from pipelines.tasks.common import hide_collision_geoms, rs_import, yaw_quat
 
 ROBOSUITE_BASE_X = -0.56  # robot base x in robosuite's Door (table length 0.8)
 OUR_BASE_X = -0.61  # robot base x in our scenes (table length 0.9)

@@ -18,7 +18,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, grasp_pose, rgba, symmetric_yaw
-from pipelines.tasks.lift import fmt, quat_yaw, sample_reachable, tip_offset, twin_geom, visual_geom, yaw_quat
+from pipelines.tasks.common import fmt, quat_yaw, sample_reachable, tip_offset, twin_geom, visual_geom, yaw_quat
 
 PLATFORM = (0.10, 0.052, 0.008)  # half sizes of the base station's platform (m)
 WALL_H, WALL_T = 0.008, 0.006  # cradle wall height above the platform and thickness (m)

@@ -19,7 +19,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, down_quat, rgba
-from pipelines.tasks.pick_and_lift import geom, quat_yaw, yaw_quat
+from pipelines.tasks.common import quat_yaw, sample_apart, twin_geom, yaw_quat
 
 WALL = 0.005  # m, wall thickness
 SEGMENTS = 20  # wall segments around the cup
@@ -38,20 +38,20 @@ def cup_xml(prefix: str, radius: float, height: float, material: str, pos) -> st
     wall_mass = 0.05 / SEGMENTS
     for k in range(SEGMENTS):
         a = 2 * np.pi * k / SEGMENTS
-        parts.append(geom(
+        parts.append(twin_geom(
             f"{prefix}_wall{k}", "box", (WALL / 2, half_w, height / 2),
             (rm * np.cos(a), rm * np.sin(a), height / 2), material=material,
             phys=f'mass="{wall_mass:g}" friction="1 0.005 0.0001" condim="4"', extra=f'euler="0 0 {a:.6f}"',
         ))
-    parts.append(geom(f"{prefix}_bottom", "cylinder", (radius, 0.004), (0, 0, 0.004), material=material,
-                      phys='mass="0.025" friction="1 0.005 0.0001"'))
+    parts.append(twin_geom(f"{prefix}_bottom", "cylinder", (radius, 0.004), (0, 0, 0.004), material=material,
+                           phys='mass="0.025" friction="1 0.005 0.0001"'))
     # Handle: two arms and a grip, outside the wall on +x.
     hz = (0.3 * height, 0.75 * height)
     for i, z in enumerate(hz):
-        parts.append(geom(f"{prefix}_handle_arm{i}", "box", (0.011, 0.005, 0.004), (radius + 0.009, 0, z),
-                          material=material, phys='mass="0.003"'))
-    parts.append(geom(f"{prefix}_handle_grip", "box", (0.004, 0.005, (hz[1] - hz[0]) / 2 + 0.004),
-                      (radius + 0.018, 0, (hz[0] + hz[1]) / 2), material=material, phys='mass="0.004"'))
+        parts.append(twin_geom(f"{prefix}_handle_arm{i}", "box", (0.011, 0.005, 0.004), (radius + 0.009, 0, z),
+                               material=material, phys='mass="0.003"'))
+    parts.append(twin_geom(f"{prefix}_handle_grip", "box", (0.004, 0.005, (hz[1] - hz[0]) / 2 + 0.004),
+                           (radius + 0.018, 0, (hz[0] + hz[1]) / 2), material=material, phys='mass="0.004"'))
     body = "\n      ".join(parts)
     return f"""<body name="{prefix}" pos="{pos[0]} {pos[1]} {TABLE_TOP_Z}">
       <freejoint name="{prefix}_joint"/>
@@ -90,13 +90,7 @@ class PickUpCup(Task):
 </mujoco>"""
 
     def reset(self, sim, rng: np.random.Generator) -> None:
-        a = np.array([rng.uniform(*X_RANGE), rng.uniform(*Y_RANGE)])
-        yaw_a = rng.uniform(-np.pi, np.pi)
-        while True:
-            b = np.array([rng.uniform(*X_RANGE), rng.uniform(*Y_RANGE)])
-            if np.linalg.norm(a - b) >= MIN_SEPARATION:
-                break
-        yaw_b = rng.uniform(-np.pi, np.pi)
+        a, yaw_a, b, yaw_b = sample_apart(rng, X_RANGE, Y_RANGE, MIN_SEPARATION)
         sim.set_free_body("cup_joint", (a[0], a[1], TABLE_TOP_Z), yaw_quat(yaw_a))
         sim.set_free_body("distractor_cup_joint", (b[0], b[1], TABLE_TOP_Z), yaw_quat(yaw_b))
 

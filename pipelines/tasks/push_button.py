@@ -14,7 +14,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, down_quat, rgba
-from pipelines.tasks.pick_and_lift import geom, tip_depth, yaw_quat
+from pipelines.tasks.common import tip_depth, twin_geom, yaw_quat
 
 HOUSING = (0.045, 0.045, 0.015)  # m, half-sizes of the housing box
 TRAVEL = 0.012  # m, cap travel
@@ -51,15 +51,15 @@ class PushButton(Task):
   <worldbody>
     <body name="button_base" pos="0 0 {TABLE_TOP_Z}">
       <freejoint name="button_base_joint"/>
-      {geom("button_housing", "box", HOUSING, (0, 0, hz), material="button_housing_mat",
-            phys='mass="0.8" friction="1 0.005 0.0001"')}
+      {twin_geom("button_housing", "box", HOUSING, (0, 0, hz), material="button_housing_mat",
+                 phys='mass="0.8" friction="1 0.005 0.0001"')}
       <geom name="button_ring_vis" type="cylinder" size="{r + 0.006} 0.001" pos="0 0 {top + 0.001}" group="1"
             contype="0" conaffinity="0" material="button_ring_mat"/>
       <body name="button" pos="0 0 {top}">
         <joint name="button_joint" type="slide" axis="0 0 1" range="{-TRAVEL} 0" limited="true"
                stiffness="300" springref="0.006" damping="3" armature="0.01"/>
-        {geom("button_cap", "cylinder", (r, CAP_HALF_H), (0, 0, CAP_GAP + CAP_HALF_H), material="button_cap_mat",
-              phys='mass="0.02" friction="1 0.005 0.0001"')}
+        {twin_geom("button_cap", "cylinder", (r, CAP_HALF_H), (0, 0, CAP_GAP + CAP_HALF_H), material="button_cap_mat",
+                   phys='mass="0.02" friction="1 0.005 0.0001"')}
         <geom name="button_stem_vis" type="cylinder" size="{0.6 * r} {CAP_GAP / 2 + 0.006}"
               pos="0 0 {CAP_GAP / 2 - 0.006}" group="1" contype="0" conaffinity="0" material="button_ring_mat"/>
       </body>

@@ -17,7 +17,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, grasp_pose
-from pipelines.tasks.lift import clear_yaw, fmt, sample_reachable, tip_offset, twin_geom
+from pipelines.tasks.common import clear_yaw, fmt, sample_reachable, tip_offset, twin_geom
 
 BIN_IN, BIN_H, BIN_T = 0.075, 0.10, 0.006  # inner half width, wall height, wall thickness (m)
 TOMATO_R = 0.024

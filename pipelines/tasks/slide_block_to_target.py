@@ -18,7 +18,7 @@ from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task, rgba
-from pipelines.tasks.pick_and_lift import best_push_yaw, geom, quat_yaw, tip_depth, yaw_quat
+from pipelines.tasks.common import best_push_yaw, quat_yaw, tip_depth, twin_geom, yaw_quat
 
 HALF = 0.02  # m, block half-size
 TARGET_HALF = 0.045  # m, half side of the target square
@@ -59,7 +59,7 @@ class SlideBlockToTarget(Task):
   <worldbody>
     <body name="block" pos="-0.05 0 {TABLE_TOP_Z + HALF}">
       <freejoint name="block_joint"/>
-      {geom("block_geom", "box", (HALF, HALF, HALF), material="slide_block_mat", phys=phys)}
+      {twin_geom("block_geom", "box", (HALF, HALF, HALF), material="slide_block_mat", phys=phys)}
     </body>
     <body name="slide_target" pos="{tx} {ty} {TABLE_TOP_Z}">
       <geom name="slide_target_vis" type="box" size="{TARGET_HALF} {TARGET_HALF} 0.0005" pos="0 0 0.0005"

@@ -24,8 +24,8 @@ from pipelines.planner.plan import Grip, MoveLinear, Pause, Pose
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks import register
 from pipelines.tasks.base import Task
-from pipelines.tasks.lift import (pick_steps, rs_box, rs_check_grasp, rs_contact, rs_contact_geoms,
-                                  rs_snippet, yaw_quat)
+from pipelines.tasks.common import (pick_steps, rs_box, rs_check_grasp, rs_contact, rs_contact_geoms,
+                                    rs_snippet, yaw_quat)
 
 A_HALF, B_HALF = 0.02, 0.025  # robosuite Stack: cubeA size 0.02, cubeB size 0.025 (half-sizes)
 

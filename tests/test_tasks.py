@@ -1,10 +1,13 @@
-"""Tasks part B: change_channel, phone_on_base, close_laptop_lid, put_rubbish_in_bin (RLBench-like) and
-robosuite's lift, stack, door (mirrors of robosuite 1.5.2's environments).
+"""The task suite: RLBench-like tasks (pick_and_lift, slide_block_to_target, push_button, close_drawer,
+close_box, pick_up_cup, basketball_in_hoop, change_channel, phone_on_base, close_laptop_lid,
+put_rubbish_in_bin) and mirrors of robosuite 1.5.2's environments (lift, stack, door).
 
-Checks per task: compilation of every variation, an initial object state that depends only on
-`(task, variation, seed)` (not on the build, not on the robot), no success at the initial state,
-the success check on directly set goal (and near-goal) states, robosuite's placement ranges, and
-planned Panda demos that succeed.
+Checks per task: registration and description, compilation of every variation with visible (and,
+for physical objects, colliding and massive) objects, an initial object state that depends only on
+`(task, variation, seed)` (not on the build, not on the robot), placements at resting height, no
+success at the initial state, and planned Panda demos that succeed. Task-specific checks: the
+success check on directly set goal (and near-goal) states, articulated parts holding their state,
+robosuite's placement ranges.
 """
 
 import mujoco
@@ -16,8 +19,24 @@ from pipelines.scene import TABLE_TOP_Z, build_scene
 from pipelines.sim import Sim
 from pipelines.tasks import all_tasks, get_task
 
-TASKS_B = ["change_channel", "phone_on_base", "close_laptop_lid", "put_rubbish_in_bin", "lift", "stack", "door"]
+TASKS = [
+    "pick_and_lift",
+    "slide_block_to_target",
+    "push_button",
+    "close_drawer",
+    "close_box",
+    "pick_up_cup",
+    "basketball_in_hoop",
+    "change_channel",
+    "phone_on_base",
+    "close_laptop_lid",
+    "put_rubbish_in_bin",
+    "lift",
+    "stack",
+    "door",
+]
 ROBOSUITE = ["lift", "stack", "door"]
+VISUAL_ONLY = {"slide_target"}  # task objects that are markers: visible, but neither colliding nor massive
 ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_", "fixed_mount0_")
 
 
@@ -27,7 +46,8 @@ def cache():
 
 
 def object_state(sim) -> dict[str, np.ndarray]:
-    """The non-robot joints' positions and the mocap bodies' poses (the door's frame)."""
+    """The non-robot joints' positions (the task's free bodies and articulated parts) and the mocap
+    bodies' poses (the door's frame)."""
     m = sim.model
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or "" for j in range(m.njnt)]
     out = {n: sim.data.joint(n).qpos.copy() for n in names if n and not n.startswith(ROBOT_PREFIXES)}
@@ -48,7 +68,19 @@ def initial_sim(cache, robot: str, name: str, variation: int, seed: int, settle:
     return sim
 
 
-@pytest.mark.parametrize("name", TASKS_B)
+def _settle(sim, seconds=0.5):
+    sim.settle(seconds)
+    mujoco.mj_forward(sim.model, sim.data)
+
+
+def test_the_suite_is_the_listed_tasks():
+    assert sorted(all_tasks()) == sorted(TASKS)
+
+
+# ---------------------------------------------------------------------------- every task
+
+
+@pytest.mark.parametrize("name", TASKS)
 def test_task_is_registered_and_described(name):
     task = get_task(name)
     assert name in all_tasks()
@@ -58,7 +90,7 @@ def test_task_is_registered_and_described(name):
     assert task.origin == ("robosuite" if name in ROBOSUITE else "djepa")
 
 
-@pytest.mark.parametrize("name", TASKS_B)
+@pytest.mark.parametrize("name", TASKS)
 def test_every_variation_compiles_with_visible_objects(name):
     task = get_task(name)
     for v in range(task.n_variations):
@@ -67,6 +99,9 @@ def test_every_variation_compiles_with_visible_objects(name):
         for body in task.objects:
             geoms = sim.body_geoms(body)
             assert any(m.geom_group[g] == 1 for g in geoms), f"{body} has no visible (group 1) geom"
+            if body in VISUAL_ONLY:
+                assert not m.body_jntnum[sim.body_id(body)], f"marker {body} should not move"
+                continue
             colliding = [g for g in geoms if m.geom_contype[g] or m.geom_conaffinity[g]]
             assert colliding, f"{body} has no colliding geom"
             assert m.body_subtreemass[sim.body_id(body)] > 0
@@ -74,18 +109,19 @@ def test_every_variation_compiles_with_visible_objects(name):
         build_scene("panda", task, task.n_variations)
 
 
-@pytest.mark.parametrize("name", TASKS_B)
+@pytest.mark.parametrize("name", TASKS)
 def test_variations_change_the_model(name):
     task = get_task(name)
     assert len({task.mjcf(v) for v in range(task.n_variations)}) == task.n_variations
 
 
-@pytest.mark.parametrize("name", TASKS_B)
+@pytest.mark.parametrize("name", TASKS)
 def test_initial_object_state_depends_only_on_the_scene(name, cache):
     task = get_task(name)
     fresh = SceneCache()
     for seed in (0, 1):
         v = seed % task.n_variations
+        # Placement straight from the seed: bit-identical across builds and robots.
         a = object_state(initial_sim(cache, "panda", name, v, seed, settle=False))
         b = object_state(initial_sim(fresh, "panda", name, v, seed, settle=False))
         c = object_state(initial_sim(cache, "sawyer", name, v, seed, settle=False))
@@ -93,25 +129,18 @@ def test_initial_object_state_depends_only_on_the_scene(name, cache):
         for k in a:
             np.testing.assert_array_equal(a[k], b[k])
             np.testing.assert_array_equal(a[k], c[k])
+        # After the generator's settling, the robot still makes no difference to the objects.
         a = object_state(initial_sim(cache, "panda", name, v, seed))
         c = object_state(initial_sim(cache, "sawyer", name, v, seed))
         for k in a:
             np.testing.assert_allclose(a[k], c[k], atol=1e-6)
+    # Different seeds give different initial states.
     s0 = object_state(initial_sim(cache, "panda", name, 0, 0, settle=False))
     s1 = object_state(initial_sim(cache, "panda", name, 0, task.n_variations, settle=False))
     assert any(not np.allclose(s0[k], s1[k]) for k in s0)
 
 
-@pytest.mark.parametrize("name", TASKS_B)
-def test_not_successful_at_initial_state(name, cache):
-    task = get_task(name)
-    for seed in range(8):
-        for robot in ("panda", "sawyer"):
-            sim = initial_sim(cache, robot, name, seed % task.n_variations, seed)
-            assert not task.success(sim), f"{name} seed {seed} on {robot} succeeds before any motion"
-
-
-@pytest.mark.parametrize("name", TASKS_B)
+@pytest.mark.parametrize("name", TASKS)
 def test_objects_rest_where_they_were_placed(name, cache):
     """Placements are at resting height: settling moves nothing by more than a few millimetres
     (robosuite's cubes are dropped from 1 cm, robosuite's `z_offset=0.01`)."""
@@ -125,21 +154,65 @@ def test_objects_rest_where_they_were_placed(name, cache):
         assert np.abs(after[:, 2] - before[:, 2]).max() < 0.005 + drop
 
 
-def test_articulated_parts_hold_their_state(cache):
-    """The open laptop lid (friction hinge) and the remote's buttons (snap action) do not drift."""
-    sim = initial_sim(cache, "panda", "close_laptop_lid", 3, 3)
-    angle = sim.joint_value("laptop_hinge")
-    sim.settle(10.0)
-    assert abs(sim.joint_value("laptop_hinge") - angle) < np.deg2rad(0.5)
-    sim = initial_sim(cache, "panda", "change_channel", 0, 0)
-    sim.settle(5.0)
-    assert abs(sim.joint_value("remote_up_joint")) < 5e-4 and abs(sim.joint_value("remote_down_joint")) < 5e-4
+@pytest.mark.parametrize("name", TASKS)
+def test_not_successful_at_initial_state(name, cache):
+    task = get_task(name)
+    for seed in range(8):
+        for robot in ("panda", "sawyer"):
+            sim = initial_sim(cache, robot, name, seed % task.n_variations, seed)
+            assert not task.success(sim), f"{name} seed {seed} on {robot} succeeds before any motion"
+
+
+@pytest.mark.parametrize("name", TASKS)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_planned_panda_demo_succeeds(name, seed, cache):
+    task = get_task(name)
+    spec = EpisodeSpec("panda", name, seed % task.n_variations, seed)
+    result = record_episode(spec, cache, render=False)
+    assert result.success, result.reason
+    assert result.data["object_pose"].shape[1:] == (len(task.objects), 7)
 
 
 # ---------------------------------------------------------------------------- success checks
-def _settle(sim, seconds=0.5):
-    sim.settle(seconds)
+
+
+def _set_goal(name: str, sim, task) -> None:
+    """Put the scene directly into a goal state of `name` (for tasks whose success needs no grasp)."""
+    if name == "slide_block_to_target":
+        tx, ty = task.params(sim.scene.variation)["target"]
+        sim.set_free_body("block_joint", (tx + 0.01, ty - 0.01, sim.body_pos("block")[2]))
+    elif name == "push_button":
+        sim.set_joint_value("button_joint", -0.010)
+    elif name == "close_drawer":
+        sim.set_joint_value("drawer_joint", 0.002)
+    elif name == "close_box":
+        sim.set_joint_value("lid_joint", np.deg2rad(3.0))
+    elif name == "basketball_in_hoop":
+        ring = task._ring_centre(sim.scene.variation)
+        sim.set_free_body("ball_joint", ring - np.array([0.0, 0.0, 0.06]))
     mujoco.mj_forward(sim.model, sim.data)
+
+
+@pytest.mark.parametrize("name", ["slide_block_to_target", "push_button", "close_drawer", "close_box",
+                                  "basketball_in_hoop"])
+def test_success_check_accepts_a_goal_state(name, cache):
+    task = get_task(name)
+    for v in range(task.n_variations):
+        sim = initial_sim(cache, "panda", name, v, v)
+        _set_goal(name, sim, task)
+        assert task.success(sim), f"{name} v{v}: goal state not recognised"
+
+
+@pytest.mark.parametrize("name,body,joint", [("pick_and_lift", "cube", "cube_joint"),
+                                             ("pick_up_cup", "cup", "cup_joint")])
+def test_lifted_but_not_held_is_not_success(name, body, joint, cache):
+    task = get_task(name)
+    sim = initial_sim(cache, "panda", name, 0, 0)
+    pos = sim.body_pos(body)
+    sim.set_free_body(joint, pos + np.array([0.0, 0.0, 0.2]), sim.body_quat(body))
+    mujoco.mj_forward(sim.model, sim.data)
+    assert sim.body_pos(body)[2] > TABLE_TOP_Z + 0.15
+    assert not task.success(sim)
 
 
 def test_change_channel_success(cache):
@@ -235,6 +308,20 @@ def test_door_success_is_hinge_beyond_0_3(cache):
         assert task.success(sim) is expected
 
 
+# ---------------------------------------------------------------------------- articulated parts
+
+
+def test_articulated_parts_hold_their_state(cache):
+    """The open laptop lid (friction hinge) and the remote's buttons (snap action) do not drift."""
+    sim = initial_sim(cache, "panda", "close_laptop_lid", 3, 3)
+    angle = sim.joint_value("laptop_hinge")
+    sim.settle(10.0)
+    assert abs(sim.joint_value("laptop_hinge") - angle) < np.deg2rad(0.5)
+    sim = initial_sim(cache, "panda", "change_channel", 0, 0)
+    sim.settle(5.0)
+    assert abs(sim.joint_value("remote_up_joint")) < 5e-4 and abs(sim.joint_value("remote_down_joint")) < 5e-4
+
+
 def test_door_latch_blocks_opening(cache):
     """With robosuite's latch the door does not open unless the handle is turned."""
     sim = initial_sim(cache, "panda", "door", 0, 0)
@@ -246,6 +333,8 @@ def test_door_latch_blocks_opening(cache):
 
 
 # ---------------------------------------------------------------------------- robosuite placement
+
+
 def test_robosuite_placement_ranges(cache):
     for seed in range(12):
         sim = initial_sim(cache, "panda", "lift", seed % 5, seed, settle=False)
@@ -266,14 +355,3 @@ def test_robosuite_placement_ranges(cache):
         yaw = 2 * np.arctan2(qz, w)
         assert -0.25 + 0.07 <= pos[0] <= -0.25 + 0.09 and -0.36 <= pos[1] <= -0.34
         assert -np.pi / 2 - 0.25 <= yaw <= -np.pi / 2 + 1e-9
-
-
-# ---------------------------------------------------------------------------- planned demos
-@pytest.mark.parametrize("name", TASKS_B)
-@pytest.mark.parametrize("seed", [0, 1])
-def test_planned_panda_demo_succeeds(name, seed, cache):
-    task = get_task(name)
-    spec = EpisodeSpec("panda", name, seed % task.n_variations, seed)
-    result = record_episode(spec, cache, render=False)
-    assert result.success, result.reason
-    assert result.data["object_pose"].shape[1:] == (len(task.objects), 7)
