@@ -47,7 +47,8 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     a = p.parse_args()
     tasks = a.tasks or list(all_tasks())
-    jobs = [(r, t, s % get_task(t).n_variations, s) for r in a.robots for t in tasks for s in range(a.seeds)]
+    # Sorted by scene model so that each worker's scene cache is reused across seeds.
+    jobs = sorted((r, t, s % get_task(t).n_variations, s) for r in a.robots for t in tasks for s in range(a.seeds))
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers, mp_context=mp.get_context("spawn")) as pool:
         results = list(pool.map(_run, jobs, chunksize=1))

@@ -64,16 +64,36 @@ class EpisodeResult:
 
 
 class SceneCache:
-    """Compiled scenes and renderers per `(robot, task, variation, size)`, reused across seeds."""
+    """Compiled scenes and their renderers per `(robot, task, variation)`, reused across seeds.
 
-    def __init__(self):
-        self._scenes: dict[tuple, Scene] = {}
+    Least-recently-used, at most `max_scenes` at a time: a compiled scene with its meshes,
+    textures and GL context costs tens of MB, so an unbounded cache over a whole task suite and
+    several arms runs a worker out of memory.
+    """
+
+    def __init__(self, max_scenes: int = 4):
+        import atexit
+        from collections import OrderedDict
+
+        self.max_scenes = max_scenes
+        self._scenes: OrderedDict[tuple, Scene] = OrderedDict()
         self._renderers: dict[tuple, FrameRenderer] = {}
+        atexit.register(self.close)  # free GL contexts before the interpreter tears EGL down
+
+    def close(self) -> None:
+        while self._renderers:
+            self._renderers.popitem()[1].close()
 
     def scene(self, robot: str, task: str, variation: int) -> Scene:
         key = (robot, task, variation)
-        if key not in self._scenes:
-            self._scenes[key] = build_scene(robot, task, variation)
+        if key in self._scenes:
+            self._scenes.move_to_end(key)
+            return self._scenes[key]
+        while len(self._scenes) >= self.max_scenes:
+            old, _ = self._scenes.popitem(last=False)
+            for rkey in [k for k in self._renderers if k[:3] == old]:
+                self._renderers.pop(rkey).close()
+        self._scenes[key] = build_scene(robot, task, variation)
         return self._scenes[key]
 
     def renderer(self, scene: Scene, width: int, height: int) -> FrameRenderer:
