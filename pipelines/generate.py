@@ -344,4 +344,6 @@ def _episode_meta(r: EpisodeResult) -> dict:
         "success": True,
         "scene_id": scene_id(s.task, s.variation, s.seed),
         "duration_s": r.seconds_simulated,
+        "sim_state_size": int(r.data["sim_state"].shape[1]),
+        "n_objects": int(r.data["object_pose"].shape[1]),
     }

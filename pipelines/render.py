@@ -44,10 +44,21 @@ class FrameRenderer:
         return self.renderer.render(out=out)
 
     def close(self) -> None:
+        """Free the GL context. EGL teardown can fail (e.g. after another context was released);
+        the renderer is then disarmed so that `Renderer.__del__` does not retry and print errors."""
+        r = self.renderer
+        ctx = getattr(r, "_gl_context", None)
         try:
-            self.renderer.close()
-        except Exception:  # EGL teardown at interpreter exit can fail harmlessly
+            if ctx is not None:
+                ctx.make_current()
+            r.close()
+        except Exception:  # noqa: BLE001 - teardown only
             pass
+        finally:  # whatever happened, leave nothing for Renderer.__del__ to free again
+            r._gl_context = None
+            r._mjr_context = None
+            if ctx is not None:
+                ctx._context = None
 
     def __enter__(self):
         return self

@@ -49,7 +49,8 @@ def render_store(
             scene = cache.scene(robot, task, variation)
             sim = Sim(scene)
             sl = store.episode_slice(ep)
-            states = store.frames("sim_state", sl.start, sl.stop)
+            size = int(meta["sim_state_size"][ep]) if "sim_state_size" in meta else None
+            states = store.frames("sim_state", sl.start, sl.stop)[:, :size]
             apply_camera(scene.model, sim.data, scene.camera, cam)
             if camera is None and "camera_pose" in store.keys:  # keep each episode's recorded (jittered) pose
                 pose = store.frames("camera_pose", sl.start, sl.start + 1)[0]

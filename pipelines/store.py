@@ -63,6 +63,11 @@ REQUIRED_META = ("task", "variation", "seed", "length", "success", "scene_id")
 _META_TYPES = {"task": str, "variation": int, "seed": int, "length": int, "success": bool, "scene_id": str}
 # Data keys with a fixed dtype (others keep the dtype of the first episode written).
 CANONICAL_DTYPES = {"state": np.float32, "action": np.float32, "sim_state": np.float64}
+# Keys whose per-frame shape depends on the scene (MuJoCo state size, number of task objects): one
+# store holds episodes of several tasks, so these are zero-padded to the largest shape seen, the
+# array growing when a larger episode arrives. Episodes record their true size in meta
+# (`sim_state_size`, `n_objects`).
+PADDED_KEYS = frozenset({"sim_state", "object_pose"})
 _PACKAGES = ("demo-jepa", "numpy", "zarr", "mujoco", "robosuite", "mink", "ompl", "av")
 
 _COMPRESSOR = ZstdCodec(level=3)
@@ -607,6 +612,11 @@ class EpisodeStore:
         out = {}
         for k, a in arrays.items():
             dst = self._data[k]
+            if k in PADDED_KEYS and a.ndim == dst.ndim and a.shape[1:] != dst.shape[1:]:
+                tail = tuple(max(x, y) for x, y in zip(a.shape[1:], dst.shape[1:]))
+                if tail != dst.shape[1:]:
+                    dst.resize((dst.shape[0],) + tail)  # earlier rows read back zero-padded
+                a = np.pad(a, [(0, 0)] + [(0, t - x) for t, x in zip(tail, a.shape[1:])])
             if a.shape[1:] != dst.shape[1:]:
                 raise StoreError(f"data[{k!r}] has frame shape {a.shape[1:]}, the store has {dst.shape[1:]}")
             if not np.can_cast(a.dtype, dst.dtype, casting="same_kind"):

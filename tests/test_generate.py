@@ -198,3 +198,15 @@ def test_config_file_errors_name_the_field(tmp_path):
     r = subprocess.run(DJEPA + ["data", "generate", "--out", str(tmp_path / "x.zarr"), "--config", str(bad)],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "episodes" in r.stderr
+
+
+def test_one_store_holds_tasks_of_different_state_sizes(tmp_path):
+    path = tmp_path / "mixed.zarr"
+    cfg = GenerateConfig(robot="panda", tasks=["pick_and_lift", "push_button"], episodes=1, camera=CameraSpec(width=32, height=32))
+    generate(cfg, str(path))
+    s = EpisodeStore.open(str(path))
+    meta = s.meta_table()
+    assert s.n_episodes == 2 and not s.verify()
+    assert len(set(meta["sim_state_size"])) == 2  # the two scenes have different MuJoCo state sizes
+    render_store(str(path), size=32, key="again")
+    np.testing.assert_array_equal(EpisodeStore.open(str(path)).frames("again"), s.frames("rgb"))
