@@ -183,6 +183,3 @@ class Sim:
         """Restore a state from `get_state` and recompute derived quantities (poses, contacts)."""
         mujoco.mj_setState(self.model, self.data, np.asarray(flat, dtype=np.float64), self._state_spec)
         mujoco.mj_forward(self.model, self.data)
-
-    def state_size(self) -> int:
-        return mujoco.mj_stateSize(self.model, self._state_spec)

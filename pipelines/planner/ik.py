@@ -7,7 +7,6 @@ every other joint of the scene is held at the snapshot given to the solver.
 from __future__ import annotations
 
 import mink
-import mujoco
 import numpy as np
 
 from pipelines.planner.plan import Pose
@@ -75,15 +74,6 @@ class IKSolver:
             return self.configuration.q[s.arm_qpos].copy()
         return None
 
-    def tcp_error(self, q: np.ndarray, qpos: np.ndarray, target: Pose) -> tuple[float, float]:
-        """Position (m) and orientation (rad) error of the TCP at `q` w.r.t. `target`."""
-        full = np.array(qpos, dtype=np.float64)
-        full[self.scene.arm_qpos] = q
-        self.configuration.update(full)
-        self.frame_task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(wxyz=target.quat), target.pos))
-        err = self.frame_task.compute_error(self.configuration)
-        return float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
-
 
 def solve_with_restarts(
     ik: IKSolver,
@@ -109,5 +99,3 @@ def solve_with_restarts(
             return q
     return None
 
-
-_ = mujoco  # mujoco is imported for type context of the scene model
