@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -226,9 +227,8 @@ def data_render(
         s = EpisodeStore.open(str(store), mode="r")
         camera = None
         if fovy is not None:
-            base = CameraSpec.from_attrs(s.attrs["camera"])
-            camera = CameraSpec(**{**base.__dict__, "fovy": fovy})
-        _camera(size)
+            camera = replace(CameraSpec.from_attrs(s.attrs["camera"]), fovy=fovy)
+        _camera(size)  # validates the size before any work
     except (StoreError, ValueError) as e:
         fail(str(e))
     with _progress("rendering") as bar:
@@ -285,7 +285,7 @@ def _check_writable(path: Path) -> None:
     parent = path.resolve().parent
     while not parent.exists():
         parent = parent.parent
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+    if not parent.is_dir() or not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise ValueError(f"output path {path} is not writable")
 
 

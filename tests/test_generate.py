@@ -122,13 +122,12 @@ def test_cli_bad_input_fails_before_work(tmp_path, args, message):
 
 
 def test_cli_unwritable_output(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    if os.access(ro, os.W_OK):  # root ignores permission bits
-        pytest.skip("running as root: permission bits are not enforced")
-    r = subprocess.run(DJEPA + ["data", "generate", "--out", str(ro / "x.zarr")], capture_output=True, text=True)
-    assert r.returncode == 2 and "not writable" in r.stderr
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")  # a path below a regular file cannot be created, even by root
+    out = blocker / "x.zarr"
+    r = subprocess.run(DJEPA + ["data", "generate", "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 2 and "not writable" in " ".join(r.stderr.split())
+    assert blocker.read_text() == "not a directory"
 
 
 def test_cli_listings_and_inspect(store_path):

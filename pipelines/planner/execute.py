@@ -120,22 +120,18 @@ class Executor:
     def _prepare_checker(self, contact_ok: tuple[str, ...] = ()) -> None:
         d = self.sim.data
         self.kin.snapshot(d.qpos, d.mocap_pos, d.mocap_quat)
-        allowed = []
+        allowed = set()
         for body in contact_ok:
-            allowed.extend(self.sim.body_geoms(body).tolist())
+            allowed.update(int(g) for g in self.sim.body_geoms(body))
         # A held object moves with the gripper: never count gripper-object contacts as collisions.
-        for g in range(self.sim.model.ngeom):
-            if g not in self.kin.checked_geoms and self._touching_gripper(g):
-                allowed.append(g)
-        self.kin.allow(allowed)
-
-    def _touching_gripper(self, geom: int) -> bool:
         grip = set(int(g) for g in self.sim.scene.gripper_geoms)
-        d = self.sim.data
         for c in d.contact[: d.ncon]:
-            if (c.geom1 == geom and c.geom2 in grip) or (c.geom2 == geom and c.geom1 in grip):
-                return True
-        return False
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g1 in grip and g2 not in self.kin.checked_geoms:
+                allowed.add(g2)
+            elif g2 in grip and g1 not in self.kin.checked_geoms:
+                allowed.add(g1)
+        self.kin.allow(allowed)
 
     def move_free(self, target: Pose, label: str) -> None:
         self._prepare_checker()
