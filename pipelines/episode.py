@@ -2,8 +2,12 @@
 
 Recording happens at `fps` (default 5) while control runs at 20 Hz; only recorded frames are
 rendered. Per recorded frame: `rgb`, `state` and `action` (DESIGN.md conventions), `joint_pos`,
-`eef_pose` (TCP position + quaternion wxyz), `gripper`, `object_pose` and the flattened MuJoCo
-`sim_state` (for exact replay and re-rendering).
+`eef_pose` (TCP position + quaternion wxyz), `gripper`, `object_pose`, the flattened MuJoCo
+`sim_state` (for exact replay and re-rendering) and `tcp_track`, the control-rate trajectory that
+cross-embodiment replay follows: for frame k, the R = CONTROL_HZ / fps control ticks from frame k
+to frame k + 1, each as TCP position (m), quaternion wxyz and the gripper command (closing fraction)
+that was applied during the control period ending at that tick; shape (N, R, 8). Row 0 of frame k
+is the frame's own TCP pose.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import zlib
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from pipelines.actions import actions_from_states
@@ -103,9 +108,13 @@ class SceneCache:
         return self._renderers[key]
 
 
-def reset_scene(sim: Sim, task, variation: int, seed: int) -> None:
-    """Arm at home, objects from the scene's seed, physics settled."""
+def reset_scene(sim: Sim, task, variation: int, seed: int, arm_q: np.ndarray | None = None) -> None:
+    """Arm at home (or at `arm_q`, rad), objects from the scene's seed, physics settled."""
     sim.reset_home()
+    if arm_q is not None:
+        sim.data.qpos[sim.scene.arm_qpos] = arm_q
+        sim.command(arm_q)
+        mujoco.mj_forward(sim.model, sim.data)
     task.reset(sim, scene_rng(task.name, variation, seed, 0))
     sim.settle(SETTLE_S)
 
@@ -116,12 +125,15 @@ class Recorder:
     def __init__(self, sim: Sim, renderer: FrameRenderer | None, objects: tuple[str, ...], every: int):
         self.sim, self.renderer, self.objects, self.every = sim, renderer, objects, every
         self.ticks = 0
+        self.track: list[np.ndarray] = []  # one row per control tick, from tick 0
         self.frames: dict[str, list] = {k: [] for k in
                                          ("rgb", "state", "joint_pos", "eef_pose", "gripper", "object_pose", "sim_state")}
 
     def record(self) -> None:
         sim, f = self.sim, self.frames
         sim.refresh()
+        if self.ticks == 0 and not self.track:
+            self.track_tick()
         if self.renderer is not None:
             f["rgb"].append(self.renderer.render(sim.data).copy())
         f["state"].append(sim.state())
@@ -131,10 +143,17 @@ class Recorder:
         f["object_pose"].append(sim.body_poses(list(self.objects)) if self.objects else np.zeros((0, 7)))
         f["sim_state"].append(sim.get_state())
 
+    def track_tick(self) -> None:
+        """Append the control-rate row (TCP pose at this tick, gripper command of the period ending here)."""
+        sim = self.sim
+        mujoco.mj_kinematics(sim.model, sim.data)
+        self.track.append(np.concatenate([sim.eef_pose(), [sim.gripper_command]]))
+
     def on_control(self, sim: Sim) -> None:
         self.ticks += 1
         if self.ticks % self.every == 0:
             self.record()
+        self.track_tick()
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.frames.items() if len(v)}
@@ -142,7 +161,17 @@ class Recorder:
         out["action"] = actions_from_states(out["state"]).astype(np.float32)
         for k in ("joint_pos", "eef_pose", "gripper", "object_pose"):
             out[k] = out[k].astype(np.float32)
+        out["tcp_track"] = self.track_array(len(out["state"]))
         return out
+
+    def track_array(self, n_frames: int) -> np.ndarray:
+        """The control-rate rows grouped per recorded frame, (n_frames, every, 8) float64; ticks past
+        the last control period repeat the last row."""
+        rows = np.asarray(self.track, dtype=np.float64)
+        need = n_frames * self.every
+        if len(rows) < need:
+            rows = np.concatenate([rows, np.repeat(rows[-1:], need - len(rows), axis=0)])
+        return rows[:need].reshape(n_frames, self.every, 8)
 
 
 def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> EpisodeResult:

@@ -10,13 +10,9 @@ their reason and replaced by the next seed, up to `max_attempts_factor` x the ep
 
 from __future__ import annotations
 
-import os
 import time
 from collections import Counter, defaultdict
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
-import multiprocessing as mp
 
 import numpy as np
 
@@ -25,8 +21,9 @@ from pipelines.episode import EpisodeResult, EpisodeSpec, SceneCache, check_fps,
 from pipelines.robots import get_robot
 from pipelines.store import scene_id
 from pipelines.tasks import get_task
+from pipelines.workers import OrderedPool, worker_state
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: episodes carry `tcp_track` (control-rate TCP trajectory)
 
 
 @dataclass
@@ -135,63 +132,16 @@ def store_attrs(cfg: GenerateConfig) -> dict:
 
 
 # ---------------------------------------------------------------------- workers
-_CACHE: SceneCache | None = None
-
-
-def _worker_init() -> None:
-    global _CACHE
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    _CACHE = SceneCache()
-
-
 def run_one(spec: EpisodeSpec) -> EpisodeResult:
-    """Entry point of a worker process (also used in-process and by Ray)."""
-    global _CACHE
-    if _CACHE is None:
-        _worker_init()
-    return record_episode(spec, _CACHE)
+    """Entry point of a worker (also used in-process and by Ray); scenes are cached per process."""
+    state = worker_state()
+    if "scenes" not in state:
+        state["scenes"] = SceneCache()
+    return record_episode(spec, state["scenes"])
 
 
-class _SerialPool:
-    """Runs work in this process; quacks like an executor."""
-
-    def submit(self, fn, *args) -> Future:
-        f: Future = Future()
-        try:
-            f.set_result(fn(*args))
-        except BaseException as e:  # noqa: BLE001 - surfaced through the future
-            f.set_exception(e)
-        return f
-
-    def shutdown(self, wait=True, cancel_futures=False):
-        pass
-
-
-class _RayPool:
-    """Ray tasks behind the same submit/Future interface."""
-
-    def __init__(self, address: str | None):
-        import ray
-
-        self.ray = ray
-        if not ray.is_initialized():
-            ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
-        self.remote = ray.remote(run_one)
-        self.slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
-
-    def submit(self, fn, *args) -> Future:
-        return self.remote.remote(*args).future()
-
-    def shutdown(self, wait=True, cancel_futures=False):
-        pass
-
-
-def _make_pool(workers: int, ray_address: str | None):
-    if ray_address is not None:
-        return _RayPool(ray_address if ray_address != "local" else None)
-    if workers <= 1:
-        return _SerialPool()
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+def _failed(spec: EpisodeSpec, reason: str) -> EpisodeResult:
+    return EpisodeResult(spec, False, reason, None)
 
 
 # ---------------------------------------------------------------------- the stage
@@ -240,68 +190,31 @@ def generate(
 
     # Candidate queue per task, in commit order, skipping committed scenes.
     queues = {t: [(v, s) for v, s in cfg.candidates(t) if scene_id(t, v, s) not in done_ids] for t in cfg.tasks}
-    order: list[tuple[str, int, int]] = []  # global commit order of submitted candidates
-    results: dict[int, EpisodeResult] = {}
-    inflight: dict[Future, int] = {}
     pending = Counter()  # submitted, not yet committed, per task
     written, failures = Counter(), defaultdict(Counter)
     attempts = frames = 0
     t_start = time.perf_counter()
-    pool = _make_pool(workers, ray_address)
-    cap = 2 * (pool.slots if isinstance(pool, _RayPool) else max(1, workers))
-    commit_ptr = 0
+    pool = OrderedPool(run_one, _failed, workers=workers, ray_address=ray_address)
 
     def submit_more():
         nonlocal attempts
         progressed = True
-        while len(inflight) < cap and progressed:
+        while pool.in_flight < pool.capacity and progressed:
             progressed = False
             for t in cfg.tasks:
-                if len(inflight) >= cap:
+                if pool.in_flight >= pool.capacity:
                     break
                 if written[t] + pending[t] < need[t] and queues[t]:
                     v, s = queues[t].pop(0)
-                    idx = len(order)
-                    order.append((t, v, s))
-                    inflight[pool.submit(run_one, cfg.spec(t, v, s))] = idx
+                    pool.submit(cfg.spec(t, v, s))
                     pending[t] += 1
                     attempts += 1
                     progressed = True
 
-    crashes = Counter()  # per candidate index: worker deaths while it was in flight
-
     try:
         submit_more()
-        while inflight:
-            done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-            broken = False
-            for fut in done:
-                idx = inflight.pop(fut)
-                t, v, s = order[idx]
-                try:
-                    results[idx] = fut.result()
-                except BrokenProcessPool:
-                    broken = True
-                    inflight[fut] = idx  # handled below with the rest of the in-flight work
-                except Exception as e:  # a crashed episode is a failed scene, not a failed run
-                    results[idx] = EpisodeResult(cfg.spec(t, v, s), False, f"worker_error:{type(e).__name__}:{e}", None)
-            if broken:
-                # A worker died (killed, out of memory): only its in-flight scenes are lost. Start a
-                # fresh pool and run them again; a scene that kills workers twice is a failure.
-                pool.shutdown(wait=False, cancel_futures=True)
-                pool = _make_pool(workers, ray_address)
-                lost = sorted(inflight.values())
-                inflight.clear()
-                for idx in lost:
-                    t, v, s = order[idx]
-                    crashes[idx] += 1
-                    if crashes[idx] >= 2:
-                        results[idx] = EpisodeResult(cfg.spec(t, v, s), False, "worker_crash", None)
-                    else:
-                        inflight[pool.submit(run_one, cfg.spec(t, v, s))] = idx
-            # Commit, in order, everything contiguous that has finished.
-            while commit_ptr in results:
-                r = results.pop(commit_ptr)
+        while pool.pending:
+            for _, _, r in pool.ready():  # in submission order
                 t = r.spec.task
                 pending[t] -= 1
                 if r.success and written[t] < need[t]:
@@ -310,14 +223,13 @@ def generate(
                     frames += r.frames
                 elif not r.success:
                     failures[t][r.reason.split(":")[0]] += 1
-                commit_ptr += 1
                 if progress:
                     progress({"task": t, "success": r.success, "reason": r.reason, "written": sum(written.values()),
                               "requested": sum(need.values()), "attempts": attempts, "frames": frames,
                               "elapsed": time.perf_counter() - t_start})
-            submit_more()
+                submit_more()
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.close()
         store.close()
 
     return GenerateSummary(

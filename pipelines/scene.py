@@ -166,8 +166,19 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     )
     if scene.tcp_site < 0:
         raise RuntimeError("gripper0_right_grip_site not found in the compiled model")
+    base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot0_base")
+    scene.info["base_body"], scene.info["base_pos"] = base, model.body_pos[base].copy()
     scene.info["grip_q_open"], scene.info["grip_q_closed"] = _calibrate_gripper(scene)
     return scene
+
+
+def set_base_offset(scene: Scene, offset_xy=(0.0, 0.0)) -> None:
+    """Move the robot (mount, arm, gripper) by `offset_xy` m in the world's x-y plane from its
+    default place at the table; (0, 0) restores the default. Edits the compiled model in place,
+    so it applies to every `MjData` of the scene from its next forward pass."""
+    base = scene.info["base_body"]
+    scene.model.body_pos[base] = scene.info["base_pos"] + np.array([offset_xy[0], offset_xy[1], 0.0])
+    scene.info["base_offset"] = (float(offset_xy[0]), float(offset_xy[1]))
 
 
 def _calibrate_gripper(scene: Scene) -> tuple[np.ndarray, np.ndarray]:

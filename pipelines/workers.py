@@ -1,0 +1,168 @@
+"""Parallel work with results in submission order: local processes, Ray tasks, or this process.
+
+Data stages (generation, retargeting) send one scene at a time to a worker and commit the results
+from a single writing process *in submission order*, so a store's content does not depend on the
+number of workers or on which worker finished first. `OrderedPool` hides the executor:
+
+* `workers <= 1`: run in this process (easy to debug, no pickling);
+* `workers > 1`: a `spawn` process pool (each worker keeps its own scene cache);
+* `ray_address`: Ray tasks on a cluster (`"local"` starts Ray here).
+
+A worker that dies (killed, out of memory) loses only its in-flight items: the pool is restarted and
+they run again; an item in flight during two crashes becomes a failure. An exception raised by the
+work function becomes a failure too, never a crash of the run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+_STATE: dict[str, Any] = {}
+
+
+def worker_state() -> dict[str, Any]:
+    """A per-process dict in which work functions keep caches (scenes, renderers) between items."""
+    return _STATE
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+class _SerialPool:
+    """Runs work in this process; quacks like an executor."""
+
+    slots = 1
+
+    def submit(self, fn, *args) -> Future:
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args))
+        except BaseException as e:  # noqa: BLE001 - surfaced through the future
+            f.set_exception(e)
+        return f
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+class _ProcessPool(ProcessPoolExecutor):
+    def __init__(self, workers: int):
+        super().__init__(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+        self.slots = workers
+
+
+class _RayPool:
+    """Ray tasks behind the same submit/Future interface."""
+
+    def __init__(self, address: str | None):
+        import ray
+
+        self.ray = ray
+        if not ray.is_initialized():
+            ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
+        self._remote: dict[Callable, Any] = {}
+        self.slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+    def submit(self, fn, *args) -> Future:
+        if fn not in self._remote:
+            self._remote[fn] = self.ray.remote(fn)
+        return self._remote[fn].remote(*args).future()
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+def _make_executor(workers: int, ray_address: str | None):
+    if ray_address is not None:
+        return _RayPool(ray_address if ray_address != "local" else None)
+    if workers <= 1:
+        return _SerialPool()
+    return _ProcessPool(workers)
+
+
+class OrderedPool:
+    """`fn(item)` on workers; `ready()` returns finished results in submission order.
+
+    `failure(item, reason)` builds the result recorded for an item whose work raised (`reason` =
+    "worker_error:<type>:<message>") or killed its worker twice ("worker_crash"). `fn` must be a
+    module-level function (picklable).
+    """
+
+    def __init__(self, fn: Callable, failure: Callable[[Any, str], Any], *, workers: int = 1,
+                 ray_address: str | None = None):
+        self.fn, self.failure = fn, failure
+        self.workers, self.ray_address = workers, ray_address
+        self._pool = _make_executor(workers, ray_address)
+        self._items: list[Any] = []
+        self._inflight: dict[Future, int] = {}
+        self._done: dict[int, Any] = {}
+        self._next = 0
+        self._crashes: Counter = Counter()
+
+    @property
+    def capacity(self) -> int:
+        """How many items to keep in flight (twice the worker slots, so no worker idles)."""
+        return 2 * self._pool.slots
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._inflight)
+
+    @property
+    def pending(self) -> bool:
+        """Whether submitted items have not all been returned by `ready()` yet."""
+        return self._next < len(self._items)
+
+    def submit(self, item: Any) -> int:
+        idx = len(self._items)
+        self._items.append(item)
+        self._inflight[self._pool.submit(self.fn, item)] = idx
+        return idx
+
+    def ready(self) -> list[tuple[int, Any, Any]]:
+        """Wait until the next item in order has finished; return every contiguous finished
+        `(index, item, result)`, in submission order."""
+        while self._next not in self._done:
+            if not self._inflight:
+                raise RuntimeError("OrderedPool.ready() called with nothing pending")
+            finished, _ = wait(list(self._inflight), return_when=FIRST_COMPLETED)
+            broken = False
+            for fut in finished:
+                idx = self._inflight.pop(fut)
+                try:
+                    self._done[idx] = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    self._inflight[fut] = idx  # rerun below with the rest of the in-flight work
+                except Exception as e:  # noqa: BLE001 - a failed item, not a failed run
+                    self._done[idx] = self.failure(self._items[idx], f"worker_error:{type(e).__name__}:{e}")
+            if broken:
+                self._restart()
+        out = []
+        while self._next in self._done:
+            out.append((self._next, self._items[self._next], self._done.pop(self._next)))
+            self._next += 1
+        return out
+
+    def _restart(self) -> None:
+        """A worker died: start a fresh pool and rerun its in-flight items (twice = failure)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = _make_executor(self.workers, self.ray_address)
+        lost = sorted(self._inflight.values())
+        self._inflight.clear()
+        for idx in lost:
+            self._crashes[idx] += 1
+            if self._crashes[idx] >= 2:
+                self._done[idx] = self.failure(self._items[idx], "worker_crash")
+            else:
+                self._inflight[self._pool.submit(self.fn, self._items[idx])] = idx
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
