@@ -37,7 +37,7 @@ out = Console()
 
 
 def fail(message: str) -> None:
-    err.print(f"[bold red]error:[/] {message}")
+    err.print(f"[bold red]error:[/] {message}", soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -164,6 +164,11 @@ def data_inspect(
         fail(str(e))
     summary = s.summary()
     problems = s.verify()
+    from pipelines.pairs import is_pairs, pairs_summary
+
+    if is_pairs(s):
+        summary.update(pairs_summary(str(store), s))
+        problems = problems + summary["pair_problems"]
     summary["healthy"] = not problems
     summary["problems"] = problems
     if as_json:
@@ -173,6 +178,9 @@ def data_inspect(
         for k in ("path", "robot", "fps", "resolution", "episodes", "frames"):
             table.add_row(k, str(summary.get(k)))
         table.add_row("keys", ", ".join(summary["keys"]))
+        for k in ("pairs", "method", "source_store", "target_store", "excluded"):
+            if k in summary:
+                table.add_row(k, str(summary[k]))
         for t, v in summary["tasks"].items():
             table.add_row(f"task {t}", f"{v['episodes']} episodes, success {v['success']:.0%}")
         out.print(table)
@@ -182,30 +190,100 @@ def data_inspect(
         raise typer.Exit(1)
 
 
+@data_app.command("retarget")
+def data_retarget(
+    src: str = typer.Option(..., "--src", help="Source arm that replays the episodes (see `djepa robots`)."),
+    store: Path = typer.Option(..., "--store", help="Target store: episodes recorded by the target arm."),
+    out_path: Path = typer.Option(..., "--out", "-o", help="Source store to write (same layout as the target store)."),
+    pairs_path: Path = typer.Option(..., "--pairs", help="Pairs store to write (exact frame map, method 'retarget')."),
+    tgt: Optional[str] = typer.Option(None, "--tgt", help="Target arm; must be the store's robot. Default: the store's."),
+    task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Only these tasks (repeat). Default: all."),
+    max_track_error: float = typer.Option(20.0, "--max-track-error", help="Exclude replays whose TCP error exceeds this (mm) on a frame where the hand pushes on nothing."),
+    lead: int = typer.Option(1, help="Control ticks the joint command runs ahead of the pose (servo lag)."),
+    base_search: bool = typer.Option(True, "--base-search/--no-base-search", help="Try nearby base offsets when a pose is out of reach."),
+    workers: int = typer.Option(1, "--workers", "-w", help="Local worker processes."),
+    ray: Optional[str] = typer.Option(None, "--ray", help="Run on a Ray cluster at ADDRESS ('local' starts one here)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace output stores written with different settings."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+):
+    """Replay a target store's episodes on another arm (mink IK on the calibrated TCP, same scene, same
+    camera) and write the source store and the pairs store (resumable: rerun to continue)."""
+    from pipelines.retarget.stage import RetargetConfig, RetargetError, check_paths, open_target, retarget
+    from pipelines.store import StoreError
+
+    cfg = RetargetConfig(source=src, target=tgt, max_pos_err_mm=max_track_error, lead=lead,
+                         base_search=base_search, tasks=list(task) if task else None)
+    try:
+        cfg.validate()
+        open_target(str(store), cfg).close()
+        check_paths(str(store), str(out_path), str(pairs_path))
+        _check_writable(out_path)
+        _check_writable(pairs_path)
+    except (ValueError, OSError) as e:
+        fail(str(e))
+    with _progress("retargeting") as bar:
+        job = bar.add_task("episodes", total=None)
+
+        def on_event(ev):
+            bar.update(job, completed=ev["done"], total=ev["total"],
+                       description=f"paired {ev['paired']}/{ev['done']}  last: {ev['task']} "
+                                   f"{'ok' if ev['success'] else ev['reason']}")
+
+        try:
+            summary = retarget(cfg, str(store), str(out_path), str(pairs_path), workers=workers, ray_address=ray,
+                               overwrite=overwrite, progress=on_event)
+        except (RetargetError, StoreError) as e:
+            fail(str(e))
+    result = summary.to_dict()
+    if as_json:
+        return emit_json(result)
+    table = Table("task", "paired", "tried", "excluded", "pos mm med/p95/max", "rot deg med/max", "IK ms")
+    for t in sorted(set(summary.attempted)):
+        tr = summary.tracking.get(t)
+        table.add_row(t, str(summary.paired.get(t, 0)), str(summary.attempted[t]),
+                      ", ".join(f"{k} {v}" for k, v in summary.excluded.get(t, {}).items()) or "-",
+                      f"{tr['pos_mm_median']:.1f} / {tr['pos_mm_p95']:.1f} / {tr['pos_mm_max']:.1f}" if tr else "-",
+                      f"{tr['rot_deg_median']:.2f} / {tr['rot_deg_max']:.1f}" if tr else "-",
+                      f"{tr['ik_ms_median']:.2f}" if tr else "-")
+    out.print(table)
+    err.print(f"{sum(summary.paired.values())} pairs written to {pairs_path} ({summary.existing} already there) "
+              f"in {summary.wall_s:.1f} s")
+
+
 @data_app.command("video")
 def data_video(
-    store: Path = typer.Argument(..., help="A .zarr episode store."),
-    episode: int = typer.Option(0, "--episode", "-e", help="Episode index."),
+    store: Optional[Path] = typer.Argument(None, help="A .zarr episode store (or use --pairs)."),
+    episode: int = typer.Option(0, "--episode", "-e", help="Episode index (pair index with --pairs)."),
+    pairs: Optional[Path] = typer.Option(None, "--pairs", help="A pairs store: write source | target side by side."),
     out_dir: Path = typer.Option(Path("."), "--out", "-o", help="Directory for the mp4 and the PNG."),
     key: str = typer.Option("rgb", help="Image key (e.g. rgb_256 after `djepa data render`)."),
 ):
-    """Write an H.264 mp4 (plays in browsers) and a PNG contact sheet of one episode."""
+    """Write an H.264 mp4 (plays in browsers) and a PNG contact sheet of one episode, or of one pair
+    (source | target, frame-matched) with --pairs."""
+    from pipelines.pairs import PairsError, open_pairs
     from pipelines.store import EpisodeStore, StoreError
-    from pipelines.video import contact_sheet, write_mp4
+    from pipelines.video import contact_sheet, side_by_side, write_mp4
 
+    if (store is None) == (pairs is None):
+        fail("give either a store or --pairs PAIRS")
     try:
-        s = EpisodeStore.open(str(store), mode="r")
-        if not 0 <= episode < s.n_episodes:
-            fail(f"episode must be in 0..{s.n_episodes - 1}, got {episode}")
-        if key not in s.keys:
-            fail(f"no image key {key!r}; keys: {', '.join(s.keys)}")
-        sl = s.episode_slice(episode)
-        frames = s.frames(key, sl.start, sl.stop)
-    except (StoreError, ValueError) as e:
+        if pairs is not None:
+            p = open_pairs(str(pairs))
+            src, tgt = p.frames(episode, key)
+            frames, fps, name = side_by_side(src, tgt), float(p.store.attrs.get("fps", 5)), pairs.stem
+        else:
+            s = EpisodeStore.open(str(store), mode="r")
+            if not 0 <= episode < s.n_episodes:
+                fail(f"episode must be in 0..{s.n_episodes - 1}, got {episode}")
+            if key not in s.keys:
+                fail(f"no image key {key!r}; keys: {', '.join(s.keys)}")
+            sl = s.episode_slice(episode)
+            frames, fps, name = s.frames(key, sl.start, sl.stop), float(s.attrs.get("fps", 5)), store.stem
+    except (PairsError, StoreError, ValueError) as e:
         fail(str(e))
     out_dir.mkdir(parents=True, exist_ok=True)
-    stem = out_dir / f"{store.stem}_ep{episode:04d}"
-    mp4 = write_mp4(f"{stem}.mp4", frames, fps=float(s.attrs.get("fps", 5)))
+    stem = out_dir / f"{name}_{'pair' if pairs is not None else 'ep'}{episode:04d}"
+    mp4 = write_mp4(f"{stem}.mp4", frames, fps=fps)
     png = contact_sheet(f"{stem}.png", frames)
     emit_json({"mp4": str(mp4), "png": str(png), "frames": len(frames)})
 

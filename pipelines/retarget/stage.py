@@ -99,7 +99,7 @@ def open_target(path: str, cfg: RetargetConfig) -> EpisodeStore:
     return store
 
 
-def _check_paths(target: str, out: str, pairs: str) -> None:
+def check_paths(target: str, out: str, pairs: str) -> None:
     paths = {os.path.abspath(p) for p in (target, out, pairs)}
     if len(paths) < 3:
         raise RetargetError("--store, --out and --pairs must be three different paths")
@@ -167,7 +167,7 @@ def retarget(cfg: RetargetConfig, target_path: str, out: str, pairs_path: str, *
     `progress(event: dict)` is called after every committed (or excluded) target episode.
     """
     target = open_target(target_path, cfg)
-    _check_paths(target_path, out, pairs_path)
+    check_paths(target_path, out, pairs_path)
     tmeta = target.meta_table()
     camera = CameraSpec.from_attrs(target.attrs["camera"])
     tcfg = target.attrs.get("config", {})
