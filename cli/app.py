@@ -324,29 +324,46 @@ def quickstart(
     out_dir: Path = typer.Option(Path("runs/quickstart"), "--out", "-o", help="Where stores, videos and the report go."),
     episodes: int = typer.Option(2, help="Episodes per task."),
     workers: int = typer.Option(2, help="Worker processes."),
+    source: str = typer.Option("sawyer", help="Arm that replays the Panda episodes (cross-embodiment pairs)."),
 ):
-    """Run the main job on small built-in defaults: a small Panda dataset of a few tasks and its videos."""
+    """Run the main job on small built-in defaults: a small Panda dataset of three tasks, its replay on
+    a Sawyer (source store + exact pairs), and videos (each episode; each pair side by side)."""
     from pipelines.generate import GenerateConfig, generate
+    from pipelines.pairs import open_pairs
+    from pipelines.retarget.stage import RetargetConfig, retarget
     from pipelines.store import EpisodeStore
-    from pipelines.video import contact_sheet, write_mp4
+    from pipelines.video import contact_sheet, side_by_side, write_mp4
 
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks_ = ["pick_and_lift", "push_button", "close_drawer"]
     cfg = GenerateConfig(robot="panda", tasks=tasks_, episodes=episodes)
     store_path = out_dir / "panda.zarr"
+    source_path, pairs_path = out_dir / f"{source}.zarr", out_dir / f"{source}_pairs.zarr"
     with _progress("quickstart") as bar:
-        job = bar.add_task("episodes", total=episodes * len(tasks_))
+        job = bar.add_task("target episodes", total=episodes * len(tasks_))
         summary = generate(cfg, str(store_path), workers=workers,
                            progress=lambda ev: bar.update(job, completed=ev["written"]))
+        job = bar.add_task(f"{source} replays", total=episodes * len(tasks_))
+        rt = retarget(RetargetConfig(source=source), str(store_path), str(source_path), str(pairs_path),
+                      workers=workers, progress=lambda ev: bar.update(job, completed=ev["done"], total=ev["total"]))
     s = EpisodeStore.open(str(store_path), mode="r")
+    fps = float(s.attrs["fps"])
     videos = []
     for ep in range(s.n_episodes):
         sl = s.episode_slice(ep)
         frames = s.frames("rgb", sl.start, sl.stop)
         stem = out_dir / f"episode_{ep:03d}"
-        videos.append({"mp4": str(write_mp4(f"{stem}.mp4", frames, fps=float(s.attrs["fps"]))),
+        videos.append({"mp4": str(write_mp4(f"{stem}.mp4", frames, fps=fps)),
                        "png": str(contact_sheet(f"{stem}.png", frames))})
-    result = {"generate": summary.to_dict(), "store": s.summary(), "videos": videos}
+    pairs = open_pairs(str(pairs_path))
+    pair_videos = []
+    for i in range(pairs.n_pairs):
+        frames = side_by_side(*pairs.frames(i))
+        stem = out_dir / f"pair_{i:03d}_{source}_panda"
+        pair_videos.append({"mp4": str(write_mp4(f"{stem}.mp4", frames, fps=fps)),
+                            "png": str(contact_sheet(f"{stem}.png", frames))})
+    result = {"generate": summary.to_dict(), "store": s.summary(), "retarget": rt.to_dict(),
+              "videos": videos, "pair_videos": pair_videos}
     (out_dir / "summary.json").write_text(json.dumps(result, indent=2, default=_json_default))
     emit_json(result)
 
