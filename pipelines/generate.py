@@ -21,7 +21,7 @@ from pipelines.episode import EpisodeResult, EpisodeSpec, SceneCache, check_fps,
 from pipelines.robots import get_robot
 from pipelines.store import scene_id
 from pipelines.tasks import get_task
-from pipelines.workers import OrderedPool, worker_state
+from pipelines.workers import OrderedPool, worker_cache
 
 FORMAT_VERSION = 2  # 2: episodes carry `tcp_track` (control-rate TCP trajectory)
 
@@ -134,10 +134,7 @@ def store_attrs(cfg: GenerateConfig) -> dict:
 # ---------------------------------------------------------------------- workers
 def run_one(spec: EpisodeSpec) -> EpisodeResult:
     """Entry point of a worker (also used in-process and by Ray); scenes are cached per process."""
-    state = worker_state()
-    if "scenes" not in state:
-        state["scenes"] = SceneCache()
-    return record_episode(spec, state["scenes"])
+    return record_episode(spec, worker_cache("scenes", SceneCache))
 
 
 def _failed(spec: EpisodeSpec, reason: str) -> EpisodeResult:

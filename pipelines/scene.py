@@ -101,6 +101,12 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     for g in hidden:
         model.geom_group[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g)] = HIDDEN_GROUP
     model.opt.timestep = PHYSICS_DT
+    # No air. robosuite's world sets air density 1.2 / viscosity 2e-5, and MuJoCo's inertia-box fluid
+    # model then sizes each body's "sail" from its mass and inertia: robosuite's placeholder bodies
+    # (finger tips: 10 g with 0.01 kg m^2; Sawyer's l1_2/l2_2/l4_2 links) become 2.45 m boxes whose
+    # drag reaches ~10 N m on the Sawyer's wrist at 1 rad/s, more than its 9 N m torque limit.
+    model.opt.density = 0.0
+    model.opt.viscosity = 0.0
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # Throughput: no multisampling; offscreen buffer large enough for re-renders up to 1024 px.
     model.vis.quality.offsamples = 0

@@ -47,6 +47,18 @@ class Sim:
         """Advance `n` control periods (1 / CONTROL_HZ s each) with the current commands held."""
         mujoco.mj_step(self.model, self.data, nstep=self.substeps * n)
 
+    def step_ramp(self, q_from: np.ndarray, q_to: np.ndarray) -> None:
+        """Advance one control period while the arm's joint targets ramp linearly from `q_from` to
+        `q_to` (rad) over the physics substeps (first-order hold). A stiff servo given a new target
+        once per period (zero-order hold) gets a step of `v * dt` each time, which asks for short
+        torque peaks far above what the trajectory's own accelerations need; on arms with small
+        wrist torque limits (Sawyer: 9 N m) those peaks saturate and the arm falls behind."""
+        act, m, d = self.scene.arm_act, self.model, self.data
+        dq = (np.asarray(q_to) - np.asarray(q_from)) / self.substeps
+        for k in range(1, self.substeps + 1):
+            d.ctrl[act] = q_from + k * dq
+            mujoco.mj_step(m, d)
+
     def settle(self, seconds: float = 0.3) -> None:
         """Let objects come to rest under the current commands."""
         mujoco.mj_step(self.model, self.data, nstep=int(round(seconds / self.model.opt.timestep)))

@@ -26,9 +26,12 @@ from typing import Any
 _STATE: dict[str, Any] = {}
 
 
-def worker_state() -> dict[str, Any]:
-    """A per-process dict in which work functions keep caches (scenes, renderers) between items."""
-    return _STATE
+def worker_cache(name: str, factory: Callable[[], Any]) -> Any:
+    """A per-process object that work functions keep between items (a scene cache, say), made by
+    `factory()` on first use in this process."""
+    if name not in _STATE:
+        _STATE[name] = factory()
+    return _STATE[name]
 
 
 def _worker_init() -> None:

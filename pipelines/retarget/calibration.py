@@ -67,20 +67,28 @@ class ToolFrame:
         return {"robot": self.robot, "pos": list(self.pos), "quat": list(self.quat), "grasp_depth": GRASP_DEPTH}
 
 
+_MEASURED: dict[str, ToolFrame] = {}  # per robot name: the hand does not depend on the task
+
+
+def measured_tool_frame(robot: str) -> ToolFrame | None:
+    """The tool frame of `robot` if this process has measured it already."""
+    return _MEASURED.get(robot)
+
+
 def tool_frame(sim) -> ToolFrame:
-    """Measure the tool frame of `sim`'s gripper (cached in `scene.info`): fingertip reach from the
-    closed hand's collision geometry, axes from the arm's home grasp orientation."""
+    """Measure the tool frame of `sim`'s gripper (cached per robot for the process): fingertip reach
+    from the closed hand's collision geometry, axes from the arm's home grasp orientation."""
     from pipelines.tasks.base import home_down_rotation
     from pipelines.tasks.common import tip_offset
 
-    cached = sim.scene.info.get("tool_frame")
+    cached = _MEASURED.get(sim.scene.robot.name)
     if cached is not None:
         return cached
     depth = tip_offset(sim, closed=True) - GRASP_DEPTH
     R_site_home = home_down_rotation(sim)  # world rotation of the grip site at the home grasp
     R_off = Rotation.from_matrix(R_site_home.T @ CANONICAL_HOME)
     tf = ToolFrame(sim.scene.robot.name, (0.0, 0.0, float(depth)), tuple(float(v) for v in _wxyz(R_off)))
-    sim.scene.info["tool_frame"] = tf
+    _MEASURED[sim.scene.robot.name] = tf
     return tf
 
 

@@ -8,9 +8,9 @@ Given the target's control-rate TCP trajectory (`tcp_track`, see `pipelines.epis
    the arm's default place; if any pose stays out of reach, try nearby base offsets
    (`BASE_OFFSETS`) and keep the first that reaches every pose.
 3. Reset the scene from the same seed with the source arm at the IK solution of the first pose, and
-   run the physics: at every control tick the arm's joint servos get the IK configuration of the
-   pose `lead` ticks ahead (the servos lag by about one control period), so objects are moved by
-   the source arm's own contacts. Frames are rendered from the same camera (same jitter) at the
+   run the physics: during every control period the joint servo targets ramp (first-order hold,
+   `Sim.step_ramp`) along the IK trajectory `lead` ticks ahead (the critically damped 6 Hz servos
+   lag by kv/kp = 53 ms, about one period), so objects are moved by the source arm's own contacts. Frames are rendered from the same camera (same jitter) at the
    same recorded ticks, so source frame k shows the moment of target frame k.
 4. Verify: per-frame tool-pose error against the target (mm, degrees), the task's own success check,
    and a position-error threshold. Frames where the hand pushes on something it is not holding (a
@@ -35,7 +35,7 @@ from pipelines.planner.ik import IKSolver, solve_with_restarts
 from pipelines.planner.kinematics import Kinematics
 from pipelines.planner.plan import Pose
 from pipelines.render import apply_camera
-from pipelines.retarget.calibration import pose_error, tool_frame
+from pipelines.retarget.calibration import measured_tool_frame, pose_error, tool_frame
 from pipelines.retarget.tracker import IKTracker
 from pipelines.scene import set_base_offset
 from pipelines.sim import CONTROL_HZ, Sim
@@ -127,7 +127,7 @@ def target_poses(spec: ReplaySpec, cache: SceneCache) -> tuple[np.ndarray, np.nd
     track = np.asarray(spec.tcp_track, dtype=np.float64)
     n, R = track.shape[:2]
     flat = track.reshape(-1, 8)[: (n - 1) * R + 1]
-    tf_t = tool_frame(Sim(cache.scene(spec.target, spec.task, spec.variation)))
+    tf_t = measured_tool_frame(spec.target) or tool_frame(Sim(cache.scene(spec.target, spec.task, spec.variation)))
     return tf_t.site_to_tool(flat[:, :7]), flat[:, 7].copy(), R
 
 
@@ -202,8 +202,8 @@ def _run(spec, cache, sim, task, tf_s, tool_t, grip, qs, R, offset, ik_ms, rende
     contact = [False]
     t0, T = sim.time, len(qs)
     for t in range(T - 1):
-        sim.command(qs[min(t + 1 + spec.lead, T - 1)], grip[t + 1])
-        sim.step()
+        sim.command(qs[min(t + spec.lead, T - 1)], grip[t + 1])
+        sim.step_ramp(qs[min(t + spec.lead, T - 1)], qs[min(t + 1 + spec.lead, T - 1)])
         recorder.on_control(sim)
         if (t + 1) % R == 0:
             contact.append(pushing(sim, pickable))

@@ -31,7 +31,7 @@ from pipelines.retarget.replay import ReplayResult, ReplaySpec, replay_episode
 from pipelines.robots import get_robot
 from pipelines.store import EpisodeStore, StoreError
 from pipelines.tasks import get_task
-from pipelines.workers import OrderedPool, worker_state
+from pipelines.workers import OrderedPool, worker_cache
 
 REQUIRED_KEYS = ("tcp_track",)
 
@@ -116,10 +116,8 @@ def source_attrs(target: EpisodeStore, cfg: RetargetConfig) -> dict:
 
 # ---------------------------------------------------------------------- workers
 def run_replay(spec: ReplaySpec) -> ReplayResult:
-    state = worker_state()
-    if "scenes" not in state:
-        state["scenes"] = SceneCache()
-    return replay_episode(spec, state["scenes"])
+    """Entry point of a worker (also used in-process and by Ray); scenes are cached per process."""
+    return replay_episode(spec, worker_cache("scenes", SceneCache))
 
 
 def _failed(spec: ReplaySpec, reason: str) -> ReplayResult:
