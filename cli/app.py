@@ -288,6 +288,102 @@ def data_video(
     emit_json({"mp4": str(mp4), "png": str(png), "frames": len(frames)})
 
 
+@data_app.command("import")
+def data_import(
+    files: list[Path] = typer.Argument(..., help="Input: a robomimic .hdf5 file; ALOHA episode files or their folder; a LeRobot v3 folder."),
+    fmt: str = typer.Option(..., "--format", "-f", help="robomimic | aloha | lerobot."),
+    out_path: Path = typer.Option(..., "--out", "-o", help="Store to create."),
+    robot: Optional[str] = typer.Option(None, help="Robot that recorded the data (a name; need not be one of `djepa robots`). Default: from the file, else 'imported' (ALOHA: 'aloha')."),
+    task: Optional[str] = typer.Option(None, help="Task name for the episodes. Default: from the file (robomimic env_name), else 'imported'."),
+    camera: Optional[str] = typer.Option(None, help="Camera key (robomimic obs key such as agentview_image, ALOHA camera, LeRobot video feature). Default: the first."),
+    size: Optional[int] = typer.Option(None, help="Resize images to SIZE x SIZE pixels. Default: keep."),
+    fps: Optional[float] = typer.Option(None, help="Resample to this frame rate. Default: keep the file's."),
+    fps_in: Optional[float] = typer.Option(None, "--fps-in", help="The file's frame rate, if it does not say (robomimic: env_kwargs.control_freq or 20; ALOHA: 50)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing store."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary (keys used, episodes, frames/s)."),
+):
+    """Import demonstrations recorded elsewhere into an episode store, mapping poses and gripper to our
+    state/action conventions where the file has them (the summary says which keys were used)."""
+    from pipelines.interop import FORMATS_IN
+    from pipelines.interop.common import ImportFormatError
+    from pipelines.store import StoreError
+
+    if fmt not in FORMATS_IN:
+        fail(f"unknown format {fmt!r}; valid: {', '.join(FORMATS_IN)}")
+    paths = [str(f) for f in files]
+    if fmt != "aloha" and len(paths) != 1:
+        fail(f"--format {fmt} takes one input, got {len(paths)}")
+    try:
+        _check_writable(out_path)
+        with _progress("importing") as bar:
+            job = bar.add_task("episodes", total=None)
+            prog = lambda ev: bar.update(job, completed=ev["episodes"], description=f"{ev['frames']} frames")  # noqa: E731
+            if fmt == "robomimic":
+                from pipelines.interop.robomimic import import_robomimic
+
+                summary = import_robomimic(paths[0], str(out_path), robot=robot or "imported", task=task, camera=camera,
+                                           size=size, fps=fps, fps_in=fps_in, overwrite=overwrite, progress=prog)
+            elif fmt == "aloha":
+                from pipelines.interop.aloha import ALOHA_FPS, import_aloha
+
+                summary = import_aloha(paths, str(out_path), robot=robot or "aloha", task=task or "imported",
+                                       camera=camera, size=size, fps=fps, fps_in=fps_in or ALOHA_FPS,
+                                       overwrite=overwrite, progress=prog)
+            else:
+                from pipelines.interop.lerobot import import_lerobot
+
+                if size is not None or fps is not None:
+                    fail("--size and --fps are not supported for LeRobot imports")
+                summary = import_lerobot(paths[0], str(out_path), robot=robot, camera=camera, overwrite=overwrite,
+                                         progress=prog)
+    except (ImportFormatError, StoreError, ValueError, OSError) as e:
+        fail(str(e))
+    result = summary.to_dict()
+    if as_json:
+        return emit_json(result)
+    err.print(f"imported {summary.episodes} episodes ({summary.frames} frames) into {out_path}")
+    for k, v in summary.keys_used.items():
+        err.print(f"  {k:<14} <- {v}")
+    for k, v in summary.skipped.items():
+        err.print(f"  [yellow]{k}: {v}[/]")
+
+
+@data_app.command("export")
+def data_export(
+    store: Path = typer.Argument(..., help="A .zarr episode store."),
+    out_path: Path = typer.Argument(..., help="Output: a .hdf5 file (robomimic) or a folder (lerobot)."),
+    fmt: str = typer.Option(..., "--format", "-f", help="robomimic | lerobot."),
+    key: str = typer.Option("rgb", help="Image key to export."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Export a store as a robomimic HDF5 file (with mask/train and mask/valid) or a LeRobot v3.0
+    dataset folder (parquet frames, H.264 videos, meta/info.json, stats, tasks, episodes)."""
+    from pipelines.interop import FORMATS_OUT
+    from pipelines.store import StoreError
+
+    if fmt not in FORMATS_OUT:
+        fail(f"unknown format {fmt!r}; valid: {', '.join(FORMATS_OUT)}")
+    if out_path.exists() and not overwrite:
+        fail(f"{out_path} exists; pass --overwrite to replace it")
+    try:
+        _check_writable(out_path)
+        if fmt == "robomimic":
+            from pipelines.interop.robomimic import export_robomimic
+
+            result = export_robomimic(str(store), str(out_path), image_key=key)
+        else:
+            from pipelines.interop.lerobot import export_lerobot
+
+            result = export_lerobot(str(store), str(out_path), image_key=key, overwrite=overwrite)
+    except (StoreError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    err.print(f"exported {result['episodes']} episodes ({result['frames']} frames) to {out_path} "
+              f"at {result['frames_per_s']:.0f} frames/s")
+
+
 @data_app.command("render")
 def data_render(
     store: Path = typer.Argument(..., help="A .zarr episode store."),
