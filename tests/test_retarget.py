@@ -13,7 +13,7 @@ from pipelines.camera import CameraSpec
 from pipelines.generate import GenerateConfig, generate
 from pipelines.pairs import PairsError, open_pairs
 from pipelines.retarget import stage
-from pipelines.retarget.calibration import GRASP_DEPTH, pose_error, tool_frame
+from pipelines.retarget.calibration import pose_error, tool_frame
 from pipelines.retarget.stage import RetargetConfig, RetargetError, retarget
 from pipelines.store import EpisodeStore
 
@@ -108,24 +108,35 @@ def test_pinocchio_fk_of_recorded_joints_reproduces_recorded_tcp(sawyer):
         assert pos_err < 0.01 and rot_err < 0.01  # mm, deg (float32 storage)
 
 
-def test_tool_frames_put_every_gripper_at_the_same_grasp_depth():
+def test_tool_frames_share_approach_and_closing_axes_across_grippers():
+    import mujoco
+    from scipy.spatial.transform import Rotation
+
     from pipelines.scene import build_scene
     from pipelines.sim import Sim
-    from pipelines.tasks.common import tip_offset
+    from pipelines.tasks.common import _settled_home, fingerpad_geoms
 
     poses = np.array([[0.1, -0.2, 1.0, 0.5, 0.5, -0.5, 0.5], [0.0, 0.1, 0.9, 0.0, 1.0, 0.0, 0.0]])
-    for robot in ("panda", "sawyer"):
+    for robot in ("panda", "sawyer", "ur5e"):
         sim = Sim(build_scene(robot, "pick_and_lift", 0))
         tf = tool_frame(sim)
         np.testing.assert_allclose(tf.tool_to_site(tf.site_to_tool(poses)), poses, atol=1e-12)
-        assert tip_offset(sim) - tf.pos[2] == pytest.approx(GRASP_DEPTH)
-        sim.reset_home()
-        home_tool = tf.site_to_tool(sim.eef_pose())
-        # At the home grasp the tool frame's approach axis points down for every arm.
-        from scipy.spatial.transform import Rotation
-
-        z = Rotation.from_quat(home_tool[3:], scalar_first=True).as_matrix()[:, 2]
-        assert z[2] < -0.9
+        # In the tool frame of the home grasp, the approach axis points down (world -z) and a finger
+        # pad moves along the tool's y axis when the gripper closes.
+        pads = []
+        for closed in (False, True):
+            d = _settled_home(sim, closed)
+            mujoco.mj_kinematics(sim.model, d)
+            site = np.r_[d.site_xpos[sim.scene.tcp_site], np.zeros(4)]
+            mujoco.mju_mat2Quat(site[3:], d.site_xmat[sim.scene.tcp_site])
+            tool = tf.site_to_tool(site)
+            R = Rotation.from_quat(tool[3:], scalar_first=True).as_matrix()
+            assert R[2, 2] < -0.99
+            g = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, fingerpad_geoms(sim)[0][0])
+            pads.append(R.T @ (d.geom_xpos[g] - tool[:3]))
+        move = pads[1] - pads[0]
+        assert abs(move[1]) > 5 * abs(move[0]) and abs(move[1]) > 2 * abs(move[2]), (robot, move)  # linkages swing a little along z
+        assert 0.005 < tf.tip_depth < 0.03
 
 
 def _copy_store(src_path, dst_path, edit):

@@ -1,16 +1,20 @@
 """The calibrated tool frame of a gripper: what "the same TCP pose" means across grippers.
 
-robosuite's grip site (`Scene.tcp_site`) sits at a gripper-specific depth between the fingers (the
-fingertips reach 9 mm beyond it on the Panda, 14 mm on the Sawyer, 18-24 mm on the Robotiq and Jaco
-hands) and its axes follow each gripper's model. The *tool frame* fixes both:
+The origin is robosuite's grip site (`Scene.tcp_site`), the grasp point between the fingers that
+robosuite places per gripper; the axes are made canonical: z along the approach direction, y along
+the finger-closing direction, x completing a right-handed frame, taken from the arm's home grasp
+orientation (every arm's home grasp closes its fingers along world y). So two grippers at the same
+tool pose hold an object at the same place between their fingers, whatever each model's site axes.
 
-* origin on the approach axis, `GRASP_DEPTH` above the closed fingertips, so that two grippers at
-  the same tool pose pinch an object at the same height and touch a surface at the same depth;
-* axes canonical: z along the approach direction, y along the finger-closing direction, taken from
-  the arm's home grasp orientation (every arm's home grasp closes its fingers along world y).
+Why not align the fingertips instead: the fingertips reach 9 mm beyond the grip site on the Panda,
+14 mm on the Sawyer and 18-24 mm on the Robotiq and Jaco hands. A tool origin a fixed distance above
+the tips was tried first: the long-finger hands then pinch small objects with the last centimetre of
+their pads and drop them in transit (IIWA: basketball, phone, rubbish replays failed; 18/18 on those
+six tasks with the grip site). Pushes are unaffected: the deeper tips of those hands press a button
+or a drawer front a little further, and contact stops them. The tip depth is recorded (`tip_depth`).
 
-`T_tool = T_site @ T_offset`, with `T_offset` constant per gripper (a rigid transform in the site
-frame). Poses are 7-vectors: position (m, world) then quaternion wxyz.
+`T_tool = T_site @ T_offset`, with `T_offset` a constant rotation per gripper. Poses are 7-vectors:
+position (m, world) then quaternion wxyz.
 """
 
 from __future__ import annotations
@@ -20,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-GRASP_DEPTH = 0.01  # m above the closed fingertips, along the approach axis (the Panda's own grip site: 9 mm)
 # The canonical tool axes at the home grasp, in the world frame: x forward, y = closing axis, z down.
 CANONICAL_HOME = np.diag([1.0, -1.0, -1.0])
 
@@ -45,6 +48,7 @@ class ToolFrame:
     robot: str
     pos: tuple[float, float, float]
     quat: tuple[float, float, float, float]
+    tip_depth: float = 0.0  # m the closed fingertips reach beyond the origin along the approach axis
 
     def site_to_tool(self, poses: np.ndarray) -> np.ndarray:
         """Grip-site poses (..., 7) -> tool poses (..., 7)."""
@@ -64,7 +68,7 @@ class ToolFrame:
         return np.concatenate([pos, _wxyz(R_site)], axis=1).reshape(poses.shape)
 
     def to_attrs(self) -> dict:
-        return {"robot": self.robot, "pos": list(self.pos), "quat": list(self.quat), "grasp_depth": GRASP_DEPTH}
+        return {"robot": self.robot, "pos": list(self.pos), "quat": list(self.quat), "tip_depth": self.tip_depth}
 
 
 _MEASURED: dict[str, ToolFrame] = {}  # per robot name: the hand does not depend on the task
@@ -76,18 +80,18 @@ def measured_tool_frame(robot: str) -> ToolFrame | None:
 
 
 def tool_frame(sim) -> ToolFrame:
-    """Measure the tool frame of `sim`'s gripper (cached per robot for the process): fingertip reach
-    from the closed hand's collision geometry, axes from the arm's home grasp orientation."""
+    """Measure the tool frame of `sim`'s gripper (cached per robot for the process): axes from the
+    arm's home grasp orientation, fingertip reach from the closed hand's collision geometry."""
     from pipelines.tasks.base import home_down_rotation
     from pipelines.tasks.common import tip_offset
 
     cached = _MEASURED.get(sim.scene.robot.name)
     if cached is not None:
         return cached
-    depth = tip_offset(sim, closed=True) - GRASP_DEPTH
     R_site_home = home_down_rotation(sim)  # world rotation of the grip site at the home grasp
     R_off = Rotation.from_matrix(R_site_home.T @ CANONICAL_HOME)
-    tf = ToolFrame(sim.scene.robot.name, (0.0, 0.0, float(depth)), tuple(float(v) for v in _wxyz(R_off)))
+    tf = ToolFrame(sim.scene.robot.name, (0.0, 0.0, 0.0), tuple(float(v) for v in _wxyz(R_off)),
+                   float(tip_offset(sim, closed=True)))
     _MEASURED[sim.scene.robot.name] = tf
     return tf
 
