@@ -293,7 +293,7 @@ def data_import(
     files: list[Path] = typer.Argument(..., help="Input: a robomimic .hdf5 file; ALOHA episode files or their folder; a LeRobot v3 folder."),
     fmt: str = typer.Option(..., "--format", "-f", help="robomimic | aloha | lerobot."),
     out_path: Path = typer.Option(..., "--out", "-o", help="Store to create."),
-    robot: Optional[str] = typer.Option(None, help="Robot that recorded the data (a name; need not be one of `djepa robots`). Default: from the file, else 'imported' (ALOHA: 'aloha')."),
+    robot: Optional[str] = typer.Option(None, help="Robot that recorded the data (a name; need not be one of `djepa robots`). Default: from the file (robomimic env_kwargs.robots, LeRobot robot_type), else 'imported'; ALOHA: 'aloha'."),
     task: Optional[str] = typer.Option(None, help="Task name for the episodes. Default: from the file (robomimic env_name), else 'imported'."),
     camera: Optional[str] = typer.Option(None, help="Camera key (robomimic obs key such as agentview_image, ALOHA camera, LeRobot video feature). Default: the first."),
     size: Optional[int] = typer.Option(None, help="Resize images to SIZE x SIZE pixels. Default: keep."),
@@ -321,7 +321,7 @@ def data_import(
             if fmt == "robomimic":
                 from pipelines.interop.robomimic import import_robomimic
 
-                summary = import_robomimic(paths[0], str(out_path), robot=robot or "imported", task=task, camera=camera,
+                summary = import_robomimic(paths[0], str(out_path), robot=robot, task=task, camera=camera,
                                            size=size, fps=fps, fps_in=fps_in, overwrite=overwrite, progress=prog)
             elif fmt == "aloha":
                 from pipelines.interop.aloha import ALOHA_FPS, import_aloha
@@ -382,6 +382,108 @@ def data_export(
         return emit_json(result)
     err.print(f"exported {result['episodes']} episodes ({result['frames']} frames) to {out_path} "
               f"at {result['frames_per_s']:.0f} frames/s")
+
+
+def _aligner_config(size, dim, temperature, mixture, window):
+    from alignment.model import AlignerConfig
+
+    if size < 16 or dim < 2 or temperature <= 0 or mixture < 1 or window < 1 or window % 2 == 0:
+        fail("aligner settings: --size >= 16, --dim >= 2, --temperature > 0, --mixture >= 1, odd --window >= 1")
+    return AlignerConfig(size=size, dim=dim, temperature=temperature, mixture=mixture, window=window)
+
+
+@data_app.command("align")
+def data_align(
+    src: Path = typer.Option(..., "--src", help="Source store (episodes of the source arm)."),
+    tgt: Path = typer.Option(..., "--tgt", help="Target store (episodes of the target arm, same tasks)."),
+    out_path: Path = typer.Option(..., "--out", "-o", help="Pairs store to write (method 'gtcc')."),
+    model: Optional[Path] = typer.Option(None, "--model", help="Use this trained aligner instead of training one."),
+    save_model: Optional[Path] = typer.Option(None, "--save-model", help="Save the trained aligner here (.pt)."),
+    steps: int = typer.Option(300, help="Training steps."),
+    size: int = typer.Option(48, help="Frames are resized to SIZE x SIZE for the aligner."),
+    dim: int = typer.Option(32, help="Embedding dimension."),
+    temperature: float = typer.Option(0.1, help="Soft nearest-neighbour temperature."),
+    mixture: int = typer.Option(2, help="GTCC mixture components of the matching distribution (1 = TCC)."),
+    window: int = typer.Option(5, help="Frames of context of the learned drop (odd)."),
+    seed: int = typer.Option(0, help="Training seed."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a pairs store made with other settings."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Pair independently recorded episodes of two arms: GTCC embeddings + monotone DTW per (source,
+    target) episode of a task -> a pairs store with per-frame confidence and progress."""
+    from alignment.stage import align_stores
+    from pipelines.store import StoreError
+
+    cfg = _aligner_config(size, dim, temperature, mixture, window)
+    try:
+        _check_writable(out_path)
+        with _progress("aligning") as bar:
+            job = bar.add_task("train", total=steps)
+
+            def on_event(ev):
+                if ev["phase"] == "train":
+                    bar.update(job, completed=ev["step"], description=f"train loss {ev['loss']:.3f}")
+                else:
+                    bar.update(job, completed=ev["done"], total=ev["total"], description="align pairs")
+
+            result = align_stores(str(src), str(tgt), str(out_path), cfg=cfg, model_path=str(model) if model else None,
+                                  save_model=str(save_model) if save_model else None, steps=steps, seed=seed,
+                                  overwrite=overwrite, progress=on_event)
+    except (StoreError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    err.print(f"wrote {result['pairs_written']} pairs to {out_path} in {result['wall_s']:.1f} s; "
+              f"mean confidence {result['mean_confidence']}")
+
+
+@data_app.command("align-eval")
+def data_align_eval(
+    pairs: Path = typer.Option(..., "--pairs", help="Retargeted pairs store (exact maps = ground truth)."),
+    model: Optional[Path] = typer.Option(None, "--model", help="Use this trained aligner instead of training one."),
+    steps: int = typer.Option(300, help="Training steps."),
+    warps: int = typer.Option(1, help="Random time warps (with pauses) per pair."),
+    size: int = typer.Option(48, help="Aligner frame size."),
+    dim: int = typer.Option(32, help="Embedding dimension."),
+    temperature: float = typer.Option(0.1, help="Soft nearest-neighbour temperature."),
+    mixture: int = typer.Option(2, help="GTCC mixture components (1 = TCC)."),
+    window: int = typer.Option(5, help="Frames of context of the learned drop (odd)."),
+    seed: int = typer.Option(0, help="Seed of training and warps."),
+    as_json: bool = typer.Option(False, "--json", help="Print the full JSON report."),
+):
+    """Measure alignment against ground truth: warp the source episodes of retargeted pairs, align them
+    back, and compare GTCC with uniform time normalisation and pixel DTW (frame error, tau, progress)."""
+    from alignment.evaluate import METHODS, align_eval
+    from pipelines.store import StoreError
+
+    cfg = _aligner_config(size, dim, temperature, mixture, window)
+    try:
+        with _progress("align-eval") as bar:
+            job = bar.add_task("train", total=steps)
+
+            def on_event(ev):
+                if ev["phase"] == "train":
+                    bar.update(job, completed=ev["step"], description=f"train loss {ev['loss']:.3f}")
+                else:
+                    bar.update(job, completed=ev["done"], total=ev["total"], description="evaluate")
+
+            result = align_eval(str(pairs), cfg=cfg, model_path=str(model) if model else None, steps=steps,
+                                warps=warps, seed=seed, progress=on_event)
+    except (StoreError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    table = Table("task", *[f"{m} err / <=1 / tau / prog" for m in METHODS])
+    rows = list(result["per_task"]["gtcc"]) + ["all"]
+    for task in rows:
+        cells = []
+        for m in METHODS:
+            r = result["overall"][m] if task == "all" else result["per_task"][m][task]
+            cells.append(f"{r['mean_frame_error']:.2f} / {r['within_1_frame']:.2f} / {r['kendall_tau']:.3f} / "
+                         f"{r['progress_error']:.3f}")
+        table.add_row(task, *cells)
+    out.print(table)
+    err.print(f"goals: {result['goals']}")
 
 
 @data_app.command("render")

@@ -63,8 +63,10 @@ def pairs_attrs(pairs_path, *, method: str, source_store, target_store, source_r
 
 
 def append_pair(store: EpisodeStore, *, task: str, variation: int, seed: int, source_episode: int,
-                target_episode: int, frame_map: np.ndarray, confidence: np.ndarray, **extra) -> int:
-    """Append one pair (one row per target frame) and commit it."""
+                target_episode: int, frame_map: np.ndarray, confidence: np.ndarray,
+                extra_data: dict[str, np.ndarray] | None = None, **extra) -> int:
+    """Append one pair (one row per target frame) and commit it; `extra_data` adds per-frame arrays
+    (e.g. GTCC's `progress`), `extra` per-pair meta scalars."""
     frame_map = np.asarray(frame_map, dtype=np.int64)
     confidence = np.asarray(confidence, dtype=np.float32)
     if frame_map.ndim != 1 or frame_map.shape != confidence.shape:
@@ -73,7 +75,7 @@ def append_pair(store: EpisodeStore, *, task: str, variation: int, seed: int, so
     if len(frame_map) and (frame_map.min() < 0 or np.any(np.diff(frame_map) < 0)):
         raise PairsError("frame_map must be non-negative and monotone (non-decreasing)")
     return store.append_episode(
-        {"frame_map": frame_map, "confidence": confidence},
+        {"frame_map": frame_map, "confidence": confidence, **(extra_data or {})},
         {"task": task, "variation": int(variation), "seed": int(seed), "success": True,
          "source_episode": int(source_episode), "target_episode": int(target_episode), **extra})
 

@@ -44,11 +44,11 @@ def _demo_names(data, path: str) -> list[str]:
     return sorted(names, key=lambda k: int(k[5:]))
 
 
-def import_robomimic(path: str, out: str, *, robot: str, task: str | None = None, camera: str | None = None,
+def import_robomimic(path: str, out: str, *, robot: str | None = None, task: str | None = None, camera: str | None = None,
                      size: int | None = None, fps: float | None = None, fps_in: float | None = None,
                      overwrite: bool = False, progress=None) -> ImportSummary:
-    """Import every demo of a robomimic HDF5 file into a new store at `out`."""
-    robot = check_robot_name(robot)
+    """Import every demo of a robomimic HDF5 file into a new store at `out`. `robot` defaults to the
+    file's `env_kwargs.robots[0]` (lower case), else "imported"."""
     f = open_hdf5(path)
     try:
         if "data" not in f:
@@ -57,6 +57,8 @@ def import_robomimic(path: str, out: str, *, robot: str, task: str | None = None
         env_args = json.loads(data.attrs.get("env_args", "{}") or "{}")
         ours = json.loads(data.attrs[EXPORT_MARK]) if EXPORT_MARK in data.attrs else None
         kwargs = env_args.get("env_kwargs", {}) if isinstance(env_args, dict) else {}
+        robots = kwargs.get("robots") or ["imported"]
+        robot = check_robot_name(robot or str(robots[0] if isinstance(robots, list) else robots))
         fps_in = float(fps_in or (ours or {}).get("fps") or kwargs.get("control_freq") or 20)
         fps = float(fps or fps_in)
         names = _demo_names(data, path)

@@ -1,0 +1,76 @@
+"""Monotone alignment of two embedded episodes: DTW path, frame map, confidence, progress.
+
+`dtw_path(cost)`: the minimum-cost monotone path through a (N, M) cost matrix with steps
+(1, 0), (0, 1), (1, 1), from (0, 0) to (N-1, M-1). `frame_map`: for target frame k, the middle of the
+source frames the path matches it to: non-decreasing and within [0, M-1] by construction.
+`confidence`: the soft nearest-neighbour probability mass (temperature `tau`) of the matched source
+frame and its two neighbours, times (1 - drop probability of the target frame).
+`progress`: normalised arc length of an episode's embedding trajectory (0 at the first frame, 1 at
+the last): a pause adds no progress, a fast segment a lot.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def _accumulate(cost: np.ndarray) -> np.ndarray:
+    n, m = cost.shape
+    acc = np.full((n + 1, m + 1), np.inf)
+    acc[0, 0] = 0.0
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            acc[i, j] = cost[i - 1, j - 1] + min(acc[i - 1, j - 1], acc[i - 1, j], acc[i, j - 1])
+    return acc
+
+
+def dtw_path(cost: np.ndarray) -> list[tuple[int, int]]:
+    """Monotone minimum-cost path [(i, j), ...] from (0, 0) to (N-1, M-1)."""
+    cost = np.ascontiguousarray(cost, dtype=np.float64)
+    acc = _accumulate(cost)
+    i, j = cost.shape
+    path = [(i - 1, j - 1)]
+    while (i, j) != (1, 1):
+        steps = ((i - 1, j - 1), (i - 1, j), (i, j - 1))
+        i, j = min(steps, key=lambda s: acc[s] if s[0] >= 1 and s[1] >= 1 else np.inf)
+        path.append((i - 1, j - 1))
+    return path[::-1]
+
+
+def frame_map(path: list[tuple[int, int]], n: int) -> np.ndarray:
+    """Target frame k -> middle of its matched source frames (monotone, in bounds)."""
+    lo = np.full(n, np.iinfo(np.int64).max)
+    hi = np.full(n, -1)
+    for i, j in path:
+        lo[i], hi[i] = min(lo[i], j), max(hi[i], j)
+    return ((lo + hi) // 2).astype(np.int64)
+
+
+def confidence(dist: np.ndarray, fmap: np.ndarray, tau: float, drop: np.ndarray | None = None) -> np.ndarray:
+    """Soft-NN mass of the matched source frame +-1 for each target frame (dist: (N, M) squared)."""
+    logits = -dist / tau
+    p = np.exp(logits - logits.max(1, keepdims=True))
+    p /= p.sum(1, keepdims=True)
+    m = dist.shape[1]
+    conf = np.array([p[k, max(0, j - 1): min(m, j + 2)].sum() for k, j in enumerate(fmap)])
+    if drop is not None:
+        conf *= 1.0 - drop
+    return conf.astype(np.float32)
+
+
+def progress(z: np.ndarray) -> np.ndarray:
+    """Normalised arc length (T,) of an embedding trajectory (T, d)."""
+    step = np.linalg.norm(np.diff(z, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    return (cum / cum[-1]).astype(np.float32) if cum[-1] > 0 else np.linspace(0, 1, len(z), dtype=np.float32)
+
+
+def align(z_target: np.ndarray, z_source: np.ndarray, tau: float = 0.1, drop_target: np.ndarray | None = None):
+    """Frame map (N,) target -> source, confidence (N,) and the DTW cost of two embedded episodes."""
+    d = z_target.shape[1]
+    dist = ((z_target[:, None, :] - z_source[None, :, :]) ** 2).sum(-1) / d
+    path = dtw_path(dist)
+    fmap = frame_map(path, len(z_target))
+    return fmap, confidence(dist, fmap, tau, drop_target), float(sum(dist[i, j] for i, j in path) / len(path))

@@ -1,0 +1,96 @@
+"""`djepa data align-eval`: alignment error against ground truth, with two baselines in the same run.
+
+Ground truth comes from retargeted pairs (exact maps: source frame k is target frame k). Each source
+episode is re-timed by a random monotone warp with pauses (`warps.random_warp`), so the true map of
+the warped source is known. The aligner is trained on the two stores' (unwarped, unlabelled)
+episodes, then every (target, warped source) pair is aligned by
+
+* **gtcc**: DTW on the aligner's embeddings;
+* **uniform**: time normalisation, target k -> round(k (M - 1) / (N - 1));
+* **pixel_dtw**: DTW on raw 16 x 16 grey-level frames;
+
+and scored with `metrics`: mean absolute frame error (original time, frames at the store's fps),
+fraction within one frame, Kendall's tau of the nearest-neighbour sequence and progress error.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from alignment import metrics
+from alignment.dtw import align, progress as arc_progress
+from alignment.frames import load_episodes, to_tensor
+from alignment.model import AlignerConfig
+from alignment.train import load_aligner, train_aligner
+from alignment.warps import random_warp
+from pipelines.interop.common import resize_frames
+from pipelines.pairs import open_pairs
+
+METHODS = ("gtcc", "uniform", "pixel_dtw")
+
+
+def _pixels(frames: np.ndarray) -> np.ndarray:
+    small = resize_frames(frames, 16).astype(np.float32).mean(-1) / 255.0
+    return small.reshape(len(frames), -1)
+
+
+def _nn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1).argmin(1)
+
+
+def align_eval(pairs_path: str, *, cfg: AlignerConfig | None = None, model_path: str | None = None,
+               steps: int = 300, warps: int = 1, seed: int = 0, progress=None) -> dict:
+    t0 = time.perf_counter()
+    p = open_pairs(pairs_path)
+    if p.store.attrs.get("method") != "retarget":
+        raise ValueError(f"{pairs_path} was made by {p.store.attrs.get('method')!r}; align-eval needs exact "
+                         "(retargeted) pairs as ground truth")
+    src_path, tgt_path = p.source.path, p.target.path
+    if model_path:
+        model = load_aligner(model_path)
+        cfg = model.cfg
+    else:
+        cfg = cfg or AlignerConfig()
+    src = {e.index: e for e in load_episodes(src_path, cfg.size)}
+    tgt = {e.index: e for e in load_episodes(tgt_path, cfg.size)}
+    if not model_path:
+        model, _ = train_aligner(list(src.values()), list(tgt.values()), cfg, steps=steps, seed=seed,
+                                 progress=lambda ev: progress and progress({"phase": "train", **ev}))
+    rng = np.random.default_rng(seed)
+    acc = {m: defaultdict(lambda: ([], [], [])) for m in METHODS}
+    for i in range(p.n_pairs):
+        pair = p.pair(i)
+        s, t = src[pair["source_episode"]], tgt[pair["target_episode"]]
+        if not np.array_equal(pair["frame_map"], np.arange(len(t.frames))):
+            raise ValueError(f"pair {i} is not frame-exact; align-eval needs retargeted pairs")
+        zt, dt = (x.numpy() for x in model.embed(to_tensor(t.frames)))
+        zs_full, _ = (x.numpy() for x in model.embed(to_tensor(s.frames)))
+        pt, ps_full = _pixels(t.frames), _pixels(s.frames)
+        for _ in range(warps):
+            w = random_warp(len(s.frames), rng)
+            n, m = len(t.frames), len(w)
+            zs, ps = zs_full[w], ps_full[w]
+            fmap, _, _ = align(zt, zs, cfg.temperature, dt)
+            pred = {"gtcc": (fmap, _nn(zt, zs), arc_progress(zs)),
+                    "uniform": (np.round(np.arange(n) * (m - 1) / max(n - 1, 1)).astype(int),
+                                np.round(np.arange(n) * (m - 1) / max(n - 1, 1)).astype(int),
+                                np.arange(m) / max(m - 1, 1)),
+                    "pixel_dtw": (align(pt, ps)[0], _nn(pt, ps), arc_progress(ps))}
+            for method, (fm, nn, prog) in pred.items():
+                e, tau, pe = acc[method][t.task]
+                e.append(metrics.frame_errors(fm, w))
+                tau.append(metrics.kendall_tau(nn, w))
+                pe.append(metrics.progress_error(prog, w, n))
+        if progress:
+            progress({"phase": "eval", "done": i + 1, "total": p.n_pairs})
+    table = {m: {task: metrics.summarize(*v) for task, v in sorted(acc[m].items())} for m in METHODS}
+    overall = {m: metrics.summarize(*[sum((v[k] for v in acc[m].values()), []) for k in range(3)]) for m in METHODS}
+    g, u, px = (overall[m]["mean_frame_error"] for m in METHODS)
+    goals = {"gtcc_error_le_1_frame": g <= 1.0, "gtcc_2x_better_than_uniform": g * 2 <= u,
+             "gtcc_better_than_pixel_dtw": g < px, "kendall_tau_ge_0.95": overall["gtcc"]["kendall_tau"] >= 0.95}
+    return {"pairs": pairs_path, "fps": p.store.attrs.get("fps"), "warps_per_pair": warps, "per_task": table,
+            "overall": overall, "goals": goals, "config": cfg.to_dict(), "steps": steps,
+            "wall_s": time.perf_counter() - t0}

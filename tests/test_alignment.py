@@ -1,0 +1,157 @@
+"""The GTCC aligner: the loss falls, a warped episode is aligned back to itself, frame maps are monotone
+and in bounds, pairs from both paths load through one reader, bad input is refused."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from alignment.dtw import align, dtw_path, frame_map  # noqa: E402
+from alignment.frames import Episode, to_tensor  # noqa: E402
+from alignment.losses import gtcc_loss  # noqa: E402
+from alignment.metrics import frame_errors  # noqa: E402
+from alignment.model import AlignerConfig  # noqa: E402
+from alignment.train import train_aligner  # noqa: E402
+from alignment.warps import random_warp  # noqa: E402
+
+
+def square_video(n: int, colour, background, rng, size: int = 32) -> np.ndarray:
+    """A square moving along a curved path at a varying speed (a toy 'demonstration')."""
+    speed = np.cumsum(rng.uniform(0.5, 1.5, n))
+    t = (speed - speed[0]) / (speed[-1] - speed[0])
+    frames = np.empty((n, size, size, 3), np.uint8)
+    frames[:] = background
+    for k, s in enumerate(t):
+        x, y = int(4 + s * (size - 12)), int(4 + (size - 12) * (0.5 + 0.4 * np.sin(3 * s)))
+        frames[k, y:y + 6, x:x + 6] = colour
+    return frames
+
+
+@pytest.fixture(scope="module")
+def toy():
+    rng = np.random.default_rng(0)
+    a = [Episode("a", i, "toy", square_video(int(rng.integers(24, 34)), (230, 40, 40), (40, 40, 40), rng)) for i in range(4)]
+    b = [Episode("b", i, "toy", square_video(int(rng.integers(24, 34)), (40, 220, 60), (90, 90, 120), rng)) for i in range(4)]
+    cfg = AlignerConfig(size=32, dim=16, width=16)
+    model, losses = train_aligner(a, b, cfg, steps=150, seed=0)
+    return a, b, cfg, model, losses
+
+
+def test_cycle_consistency_loss_decreases(toy):
+    *_, losses = toy
+    assert np.mean(losses[-20:]) < 0.6 * np.mean(losses[:20])
+
+
+def test_warped_episode_is_aligned_back_to_itself_within_a_frame(toy):
+    a, _, cfg, model, _ = toy
+    rng = np.random.default_rng(1)
+    errors = []
+    for ep in a:
+        w = random_warp(len(ep.frames), rng)
+        zt, dt = (x.numpy() for x in model.embed(to_tensor(ep.frames)))
+        zs, _ = (x.numpy() for x in model.embed(to_tensor(ep.frames[w])))
+        fmap, conf, _ = align(zt, zs, cfg.temperature, dt)
+        errors.append(frame_errors(fmap, w))
+        assert conf.min() >= 0 and conf.max() <= 1
+    assert np.concatenate(errors).mean() <= 1.0
+
+
+def test_frame_maps_are_monotone_and_in_bounds():
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        n, m = rng.integers(1, 40, size=2)
+        cost = rng.random((n, m)) ** 3
+        path = dtw_path(cost)
+        assert path[0] == (0, 0) and path[-1] == (n - 1, m - 1)
+        assert all(0 <= i2 - i1 <= 1 and 0 <= j2 - j1 <= 1 for (i1, j1), (i2, j2) in zip(path, path[1:]))
+        fm = frame_map(path, n)
+        assert len(fm) == n and fm.min() >= 0 and fm.max() <= m - 1 and np.all(np.diff(fm) >= 0)
+
+
+def test_mixture_of_one_is_tcc_and_drops_lower_the_loss_of_unmatched_frames():
+    g = torch.Generator().manual_seed(0)
+    u, v = torch.randn(12, 8, generator=g), torch.randn(15, 8, generator=g)
+    base = AlignerConfig(dim=8, mixture=1, drop_weight=0.0)
+    zero = torch.full((12,), -20.0), torch.full((15,), -20.0)
+    tcc = gtcc_loss(u, v, *zero, base)
+    assert torch.isfinite(tcc)
+    dropped = gtcc_loss(u, v, torch.full((12,), 3.0), torch.full((15,), -20.0), base)
+    assert torch.allclose(dropped, tcc, atol=1e-4)  # uniform drop weights leave the weighted mean unchanged
+    mix = gtcc_loss(u, v, *zero, AlignerConfig(dim=8, mixture=3, drop_weight=0.0))
+    assert torch.isfinite(mix)
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    from pipelines.camera import CameraSpec
+    from pipelines.generate import GenerateConfig, generate
+    from pipelines.retarget.stage import RetargetConfig, retarget
+
+    d = tmp_path_factory.mktemp("align")
+    generate(GenerateConfig(robot="panda", tasks=["pick_and_lift"], episodes=2, camera=CameraSpec(width=48, height=48)),
+             str(d / "panda.zarr"))
+    retarget(RetargetConfig(source="sawyer"), str(d / "panda.zarr"), str(d / "sawyer.zarr"), str(d / "rt_pairs.zarr"))
+    return d
+
+
+def test_gtcc_pairs_and_retarget_pairs_load_through_the_same_reader(stores):
+    from alignment.stage import align_stores
+    from pipelines.pairs import open_pairs
+
+    d = stores
+    summary = align_stores(str(d / "sawyer.zarr"), str(d / "panda.zarr"), str(d / "gtcc_pairs.zarr"), steps=20,
+                           cfg=AlignerConfig(size=32, dim=16, width=16))
+    assert summary["pairs_written"] == 4  # 2 source x 2 target episodes of the task
+    for name, method in (("rt_pairs.zarr", "retarget"), ("gtcc_pairs.zarr", "gtcc")):
+        p = open_pairs(str(d / name))
+        assert p.store.attrs["method"] == method
+        src, tgt = p.frames(0)
+        assert src.shape == tgt.shape and src.dtype == np.uint8
+        fm = p.pair(0)["frame_map"]
+        assert np.all(np.diff(fm) >= 0) and fm.max() < p.source.meta_table()["length"][p.pair(0)["source_episode"]]
+    again = align_stores(str(d / "sawyer.zarr"), str(d / "panda.zarr"), str(d / "gtcc_pairs.zarr"), steps=20,
+                         cfg=AlignerConfig(size=32, dim=16, width=16))
+    assert again["pairs_written"] == 0 and again["pairs_existing"] == 4  # resumed, no duplicates
+
+
+def test_align_eval_reports_all_methods(stores):
+    from alignment.evaluate import align_eval
+
+    r = align_eval(str(stores / "rt_pairs.zarr"), steps=20, cfg=AlignerConfig(size=32, dim=16, width=16))
+    assert set(r["overall"]) == {"gtcc", "uniform", "pixel_dtw"}
+    for m in r["overall"].values():
+        assert 0 <= m["within_1_frame"] <= 1 and -1 <= m["kendall_tau"] <= 1 and m["frames"] > 0
+
+
+def test_bad_input_is_refused(stores, tmp_path):
+    from alignment.evaluate import align_eval
+    from alignment.stage import align_stores
+    from pipelines.camera import CameraSpec
+    from pipelines.generate import GenerateConfig, generate
+
+    d = stores
+    generate(GenerateConfig(robot="panda", tasks=["pick_and_lift"], episodes=1, fps=10,
+                            camera=CameraSpec(width=32, height=32)), str(tmp_path / "fast.zarr"))
+    with pytest.raises(ValueError, match="different frame rates"):
+        align_stores(str(tmp_path / "fast.zarr"), str(d / "panda.zarr"), str(tmp_path / "p.zarr"))
+    from pipelines.store import EpisodeStore
+
+    one = EpisodeStore.create(str(tmp_path / "one.zarr"), dict(EpisodeStore.open(str(d / "panda.zarr")).attrs))
+    src = EpisodeStore.open(str(d / "panda.zarr"))
+    one.append_episode(src.episode(0), {k: v[0].item() for k, v in src.meta_table().items()})
+    one.close()
+    with pytest.raises(ValueError, match="at least 2 episodes per store"):
+        align_stores(str(tmp_path / "one.zarr"), str(d / "sawyer.zarr"), str(tmp_path / "q.zarr"))
+    const = EpisodeStore.create(str(tmp_path / "const.zarr"), dict(src.attrs))
+    ep = src.episode(0)
+    ep["rgb"] = np.repeat(ep["rgb"][:1], len(ep["rgb"]), axis=0)
+    for i in range(2):
+        const.append_episode(ep, {**{k: v[0].item() for k, v in src.meta_table().items()}, "seed": 100 + i,
+                                  "scene_id": f"c{i}"})
+    const.close()
+    with pytest.raises(ValueError, match="constant"):
+        align_stores(str(tmp_path / "const.zarr"), str(d / "sawyer.zarr"), str(tmp_path / "r.zarr"))
+    align_stores(str(d / "sawyer.zarr"), str(d / "panda.zarr"), str(tmp_path / "g.zarr"), steps=2,
+                 cfg=AlignerConfig(size=32, dim=16, width=16))
+    with pytest.raises(ValueError, match="needs exact"):
+        align_eval(str(tmp_path / "g.zarr"), steps=2)
