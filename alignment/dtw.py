@@ -67,10 +67,22 @@ def progress(z: np.ndarray) -> np.ndarray:
     return (cum / cum[-1]).astype(np.float32) if cum[-1] > 0 else np.linspace(0, 1, len(z), dtype=np.float32)
 
 
-def align(z_target: np.ndarray, z_source: np.ndarray, tau: float = 0.1, drop_target: np.ndarray | None = None):
-    """Frame map (N,) target -> source, confidence (N,) and the DTW cost of two embedded episodes."""
+def align(z_target: np.ndarray, z_source: np.ndarray, tau: float = 0.1, drop_target: np.ndarray | None = None,
+          progress_target: np.ndarray | None = None, progress_source: np.ndarray | None = None,
+          progress_cost: float = 0.0):
+    """Frame map (N,) target -> source, confidence (N,) and the mean DTW cost of two embedded episodes.
+
+    The cost of matching target frame k to source frame j is |z_k - z_j|^2 / dim, plus
+    `progress_cost * (p_k - p_j)^2` when per-frame progress estimates are given."""
     d = z_target.shape[1]
     dist = ((z_target[:, None, :] - z_source[None, :, :]) ** 2).sum(-1) / d
+    if progress_cost and progress_target is not None and progress_source is not None:
+        dist = dist + progress_cost * (progress_target[:, None] - progress_source[None, :]) ** 2
     path = dtw_path(dist)
     fmap = frame_map(path, len(z_target))
     return fmap, confidence(dist, fmap, tau, drop_target), float(sum(dist[i, j] for i, j in path) / len(path))
+
+
+def align_embedded(target, source, cfg):
+    """`align` for two `Embedded` episodes with the aligner's settings."""
+    return align(target.z, source.z, cfg.temperature, target.drop, target.progress, source.progress, cfg.progress_cost)

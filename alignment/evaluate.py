@@ -5,7 +5,7 @@ episode is re-timed by a random monotone warp with pauses (`warps.random_warp`),
 the warped source is known. The aligner is trained on the two stores' (unwarped, unlabelled)
 episodes, then every (target, warped source) pair is aligned by
 
-* **gtcc**: DTW on the aligner's embeddings;
+* **gtcc**: DTW on the aligner's embeddings and progress estimates;
 * **uniform**: time normalisation, target k -> round(k (M - 1) / (N - 1));
 * **pixel_dtw**: DTW on raw 16 x 16 grey-level frames;
 
@@ -21,10 +21,10 @@ from collections import defaultdict
 import numpy as np
 
 from alignment import metrics
-from alignment.dtw import align, progress as arc_progress
+from alignment.dtw import align, align_embedded, progress as arc_progress
 from alignment.frames import load_episodes, to_tensor
 from alignment.model import AlignerConfig
-from alignment.train import load_aligner, train_aligner
+from alignment.train import fit_aligners, load_aligners, model_for
 from alignment.warps import random_warp
 from pipelines.interop.common import resize_frames
 from pipelines.pairs import open_pairs
@@ -42,7 +42,8 @@ def _nn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def align_eval(pairs_path: str, *, cfg: AlignerConfig | None = None, model_path: str | None = None,
-               steps: int = 300, warps: int = 1, seed: int = 0, progress=None) -> dict:
+               steps: int = 1000, warps: int = 1, seed: int = 0, tasks: list[str] | None = None,
+               progress=None) -> dict:
     t0 = time.perf_counter()
     p = open_pairs(pairs_path)
     if p.store.attrs.get("method") != "retarget":
@@ -50,31 +51,35 @@ def align_eval(pairs_path: str, *, cfg: AlignerConfig | None = None, model_path:
                          "(retargeted) pairs as ground truth")
     src_path, tgt_path = p.source.path, p.target.path
     if model_path:
-        model = load_aligner(model_path)
-        cfg = model.cfg
+        models = load_aligners(model_path)
+        cfg = next(iter(models.values())).cfg
     else:
         cfg = cfg or AlignerConfig()
-    src = {e.index: e for e in load_episodes(src_path, cfg.size)}
-    tgt = {e.index: e for e in load_episodes(tgt_path, cfg.size)}
+    only = set(tasks) if tasks else None
+    src = {e.index: e for e in load_episodes(src_path, cfg.size, tasks=only)}
+    tgt = {e.index: e for e in load_episodes(tgt_path, cfg.size, tasks=only)}
     if not model_path:
-        model, _ = train_aligner(list(src.values()), list(tgt.values()), cfg, steps=steps, seed=seed,
-                                 progress=lambda ev: progress and progress({"phase": "train", **ev}))
+        models = fit_aligners(list(src.values()), list(tgt.values()), cfg, steps=steps, seed=seed,
+                              progress=lambda ev: progress and progress({"phase": "train", **ev}))
     rng = np.random.default_rng(seed)
     acc = {m: defaultdict(lambda: ([], [], [])) for m in METHODS}
     for i in range(p.n_pairs):
         pair = p.pair(i)
+        if only is not None and pair["task"] not in only:
+            continue
         s, t = src[pair["source_episode"]], tgt[pair["target_episode"]]
         if not np.array_equal(pair["frame_map"], np.arange(len(t.frames))):
             raise ValueError(f"pair {i} is not frame-exact; align-eval needs retargeted pairs")
-        zt, dt = (x.numpy() for x in model.embed(to_tensor(t.frames)))
-        zs_full, _ = (x.numpy() for x in model.embed(to_tensor(s.frames)))
+        model = model_for(models, t.task)
+        et = model.embed(to_tensor(t.frames))
+        es_full = model.embed(to_tensor(s.frames))
         pt, ps_full = _pixels(t.frames), _pixels(s.frames)
         for _ in range(warps):
             w = random_warp(len(s.frames), rng)
             n, m = len(t.frames), len(w)
-            zs, ps = zs_full[w], ps_full[w]
-            fmap, _, _ = align(zt, zs, cfg.temperature, dt)
-            pred = {"gtcc": (fmap, _nn(zt, zs), arc_progress(zs)),
+            es, ps = es_full[w], ps_full[w]
+            fmap, _, _ = align_embedded(et, es, cfg)
+            pred = {"gtcc": (fmap, _nn(et.z, es.z), es.progress),
                     "uniform": (np.round(np.arange(n) * (m - 1) / max(n - 1, 1)).astype(int),
                                 np.round(np.arange(n) * (m - 1) / max(n - 1, 1)).astype(int),
                                 np.arange(m) / max(m - 1, 1)),

@@ -7,12 +7,18 @@ embedding carries no timing information the aligner could cheat with.
 `DropHead`: a temporal 1-D convolution over an episode's embeddings (window `window` frames) that
 gives each frame a drop logit: how likely the frame has no counterpart in another episode (a pause,
 extra motion). GTCC's drop is context dependent, hence the window.
+
+`progress`: a linear head from a frame's embedding to its progress (0 -> 1). Trained on normalised
+time, it makes the embedding progress-aware; frames are still encoded one at a time, so the
+estimate comes from what the frame shows (object state, arm pose), which is what lets two arms with
+different looks agree on "how far along" a frame is.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -29,6 +35,10 @@ class AlignerConfig:
     window: int = 5  # frames seen by the drop head
     variance_weight: float = 0.001  # lambda of TCC's log-variance term
     drop_weight: float = 0.1  # penalty on the mean drop probability (dropping is not free)
+    progress_weight: float = 10.0  # auxiliary regression of normalised time from each frame (0 = off)
+    same_arm: float = 0.5  # fraction of training pairs drawn from one arm (the rest cross arms)
+    per_task: bool = True  # one aligner per task (a shared one over 14 tasks aligned 4x worse)
+    progress_cost: float = 3.0  # alignment cost per squared progress difference, next to embedding distance
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -68,14 +78,35 @@ class Aligner(nn.Module):
         self.cfg = cfg
         self.encoder = FrameEncoder(cfg)
         self.drop = DropHead(cfg)
+        self.progress = nn.Linear(cfg.dim, 1)  # per-frame progress estimate (0 -> 1)
+
+    @staticmethod
+    def centre(frames: torch.Tensor) -> torch.Tensor:
+        """Subtract the episode's mean frame: the static scene cancels, what moves (the arm, the
+        objects) stays. The mean is over the whole episode, so it carries no timing."""
+        return frames - frames.mean(0, keepdim=True)
 
     def forward(self, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        z = self.encoder(frames)
+        z = self.encoder(self.centre(frames))
         return z, self.drop(z)
 
     @torch.no_grad()
-    def embed(self, frames: torch.Tensor, batch: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
-        """Embeddings and drop probabilities of a whole episode (evaluation mode, batched)."""
+    def embed(self, frames: torch.Tensor, batch: int = 256) -> "Embedded":
+        """Embeddings, drop probabilities and progress of a whole episode (evaluation mode, batched)."""
         self.eval()
+        frames = self.centre(frames)
         z = torch.cat([self.encoder(frames[i:i + batch]) for i in range(0, len(frames), batch)])
-        return z, torch.sigmoid(self.drop(z))
+        return Embedded(z.numpy(), torch.sigmoid(self.drop(z)).numpy(),
+                        torch.sigmoid(self.progress(z)).reshape(-1).numpy())
+
+
+@dataclass
+class Embedded:
+    """An embedded episode: `z` (T, dim), `drop` (T,) probabilities, `progress` (T,) in [0, 1]."""
+
+    z: np.ndarray
+    drop: np.ndarray
+    progress: np.ndarray
+
+    def __getitem__(self, idx) -> "Embedded":
+        return Embedded(self.z[idx], self.drop[idx], self.progress[idx])

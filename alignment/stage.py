@@ -13,10 +13,10 @@ from collections import defaultdict
 
 import numpy as np
 
-from alignment.dtw import align, progress as arc_progress
+from alignment.dtw import align_embedded
 from alignment.frames import load_episodes, to_tensor
 from alignment.model import AlignerConfig
-from alignment.train import load_aligner, save_aligner, train_aligner
+from alignment.train import fit_aligners, load_aligners, model_for, save_aligners
 from pipelines.pairs import append_pair, pairs_attrs
 from pipelines.store import EpisodeStore
 
@@ -42,27 +42,25 @@ def check_stores(src: str, tgt: str, need_training: bool) -> tuple[EpisodeStore,
 
 
 def align_stores(src: str, tgt: str, out: str, *, cfg: AlignerConfig | None = None, model_path: str | None = None,
-                 save_model: str | None = None, steps: int = 300, seed: int = 0, overwrite: bool = False,
+                 save_model: str | None = None, steps: int = 1000, seed: int = 0, overwrite: bool = False,
                  progress=None) -> dict:
     t0 = time.perf_counter()
     s, t, tasks = check_stores(src, tgt, need_training=model_path is None)
     if model_path:
-        model = load_aligner(model_path)
-        cfg = model.cfg
-        losses = []
+        models = load_aligners(model_path)
+        cfg = next(iter(models.values())).cfg
     else:
         cfg = cfg or AlignerConfig()
     src_eps = load_episodes(src, cfg.size, tasks=set(tasks))
     tgt_eps = load_episodes(tgt, cfg.size, tasks=set(tasks))
     if not model_path:
-        model, losses = train_aligner(src_eps, tgt_eps, cfg, steps=steps, seed=seed,
-                                      progress=lambda ev: progress and progress({"phase": "train", **ev}))
+        models = fit_aligners(src_eps, tgt_eps, cfg, steps=steps, seed=seed,
+                              progress=lambda ev: progress and progress({"phase": "train", **ev}))
         if save_model:
-            save_aligner(model, save_model)
+            save_aligners(models, save_model)
     emb = {}
     for e in src_eps + tgt_eps:
-        z, drop = model.embed(to_tensor(e.frames))
-        emb[(e.store, e.index)] = (z.numpy(), drop.numpy())
+        emb[(e.store, e.index)] = model_for(models, e.task).embed(to_tensor(e.frames))
     config = {"aligner": cfg.to_dict(), "steps": steps, "seed": seed, "model": model_path or "trained"}
     pairs = EpisodeStore.create(out, pairs_attrs(out, method="gtcc", source_store=src, target_store=tgt,
                                                  source_robot=s.attrs["robot"], target_robot=t.attrs["robot"],
@@ -77,16 +75,14 @@ def align_stores(src: str, tgt: str, out: str, *, cfg: AlignerConfig | None = No
     total = sum(1 for a in tgt_eps for b in src_eps if a.task == b.task)
     try:
         for te in tgt_eps:
-            zt, dt = emb[(tgt, te.index)]
-            prog = arc_progress(zt)
+            et = emb[(tgt, te.index)]
             for se in (e for e in src_eps if e.task == te.task):
                 if (se.index, te.index) in done:
                     continue
-                zs, _ = emb[(src, se.index)]
-                fmap, conf, cost = align(zt, zs, cfg.temperature, dt)
+                fmap, conf, cost = align_embedded(et, emb[(src, se.index)], cfg)
                 append_pair(pairs, task=te.task, variation=int(tmeta["variation"][te.index]),
                             seed=int(tmeta["seed"][te.index]), source_episode=se.index, target_episode=te.index,
-                            frame_map=fmap, confidence=conf, extra_data={"progress": prog},
+                            frame_map=fmap, confidence=conf, extra_data={"progress": et.progress},
                             mean_confidence=float(conf.mean()), dtw_cost=cost)
                 conf_by_task[te.task].append(float(conf.mean()))
                 written += 1
@@ -96,5 +92,5 @@ def align_stores(src: str, tgt: str, out: str, *, cfg: AlignerConfig | None = No
         pairs.close()
     return {"pairs_store": out, "pairs_written": written, "pairs_existing": len(done), "tasks": tasks,
             "mean_confidence": {k: float(np.mean(v)) for k, v in conf_by_task.items()},
-            "train_loss_first": losses[0] if losses else None, "train_loss_last": losses[-1] if losses else None,
+            "models": sorted(models),
             "wall_s": time.perf_counter() - t0}

@@ -1,8 +1,11 @@
 """Training the aligner: GTCC over pairs of episodes of the same task, across the two arms.
 
-Each step draws `pairs` (source episode, target episode) pairs of one task, keeps a random ~75 % of
-each episode's frames (sorted: a random re-timing), applies mild photometric and +-2 px shift
-augmentation, and minimises `gtcc_loss`. Adam, fixed seed. A checkpoint is a `torch.save`d dict of
+Each step draws `pairs` pairs of episodes of one task — a fraction `same_arm` from one arm, the rest
+one from each arm — keeps a random ~75 % of each episode's frames (sorted: a random re-timing),
+applies mild photometric and +-2 px shift augmentation, and minimises `gtcc_loss` plus the progress
+regression. Cycle consistency alone is satisfied by any bijection between two episodes; across arms
+that look different, nothing in it prefers the right one (measured: cross-arm alignment at ~18
+frames of error with cycle loss alone, same-arm at 0.3), so the progress head anchors the order. Adam, fixed seed. A checkpoint is a `torch.save`d dict of
 the config and the state dict, loaded with `weights_only=True`.
 """
 
@@ -31,7 +34,7 @@ def _subsample(n: int, rng: np.random.Generator, keep: float = 0.75) -> np.ndarr
     return np.sort(rng.choice(n, size=min(m, n), replace=False))
 
 
-def train_aligner(source: list[Episode], target: list[Episode], cfg: AlignerConfig, *, steps: int = 300,
+def train_aligner(source: list[Episode], target: list[Episode], cfg: AlignerConfig, *, steps: int = 1000,
                   lr: float = 3e-3, pairs: int = 2, seed: int = 0, progress: Callable | None = None) -> tuple[Aligner, list[float]]:
     """Train on every task present in both lists; returns the model and the loss per step."""
     torch.manual_seed(seed)
@@ -52,13 +55,22 @@ def train_aligner(source: list[Episode], target: list[Episode], cfg: AlignerConf
         for _ in range(pairs):
             t = tasks[rng.integers(len(tasks))]
             s_eps, t_eps = by[t]
-            a, b = s_eps[rng.integers(len(s_eps))], t_eps[rng.integers(len(t_eps))]
+            if rng.random() < cfg.same_arm:
+                side = s_eps if rng.random() < 0.5 else t_eps
+                a, b = side[rng.integers(len(side))], side[rng.integers(len(side))]
+            else:
+                a, b = s_eps[rng.integers(len(s_eps))], t_eps[rng.integers(len(t_eps))]
             xa, xb = tensors[id(a)], tensors[id(b)]
-            xa = _augment(xa[_subsample(len(xa), rng)], g)
-            xb = _augment(xb[_subsample(len(xb), rng)], g)
-            za, da = model(xa)
-            zb, db = model(xb)
-            total = total + gtcc_loss(za, zb, da, db, cfg) / pairs
+            ia, ib = _subsample(len(xa), rng), _subsample(len(xb), rng)
+            za, da = model(_augment(xa[ia], g))
+            zb, db = model(_augment(xb[ib], g))
+            loss = gtcc_loss(za, zb, da, db, cfg)
+            if cfg.progress_weight > 0:
+                for z, idx, n in ((za, ia, len(xa)), (zb, ib, len(xb))):
+                    target = torch.as_tensor(idx / max(n - 1, 1), dtype=z.dtype)
+                    pred = torch.sigmoid(model.progress(z)).reshape(-1)
+                    loss = loss + cfg.progress_weight * 0.5 * torch.nn.functional.mse_loss(pred, target)
+            total = total + loss / pairs
         opt.zero_grad()
         total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -70,22 +82,54 @@ def train_aligner(source: list[Episode], target: list[Episode], cfg: AlignerConf
     return model, losses
 
 
-def save_aligner(model: Aligner, path: str) -> None:
+def fit_aligners(source: list[Episode], target: list[Episode], cfg: AlignerConfig, *, steps: int = 1000,
+                 seed: int = 0, progress: Callable | None = None) -> dict[str, Aligner]:
+    """One aligner per task shared by both lists (`cfg.per_task`), or one for all under the key "*"."""
+    if not cfg.per_task:
+        return {"*": train_aligner(source, target, cfg, steps=steps, seed=seed, progress=progress)[0]}
+    tasks = sorted({e.task for e in source} & {e.task for e in target})
+    models = {}
+    for k, task in enumerate(tasks):
+        tick = (lambda ev, k=k, task=task: progress({**ev, "task": task, "step": k * steps + ev["step"],
+                                                     "steps": len(tasks) * steps})) if progress else None
+        models[task] = train_aligner([e for e in source if e.task == task], [e for e in target if e.task == task],
+                                     cfg, steps=steps, seed=seed, progress=tick)[0]
+    return models
+
+
+def model_for(models: dict[str, Aligner], task: str) -> Aligner:
+    if task in models:
+        return models[task]
+    if "*" in models:
+        return models["*"]
+    raise ValueError(f"the aligner checkpoint has no model for task {task!r} (it has {sorted(models)})")
+
+
+def save_aligners(models: dict[str, Aligner], path: str) -> None:
+    """One file: the config and a state dict per task ("*" = shared), written atomically."""
     import os
 
+    cfg = next(iter(models.values())).cfg
     tmp = f"{path}.partial"
-    torch.save({"format": "djepa-aligner", "config": model.cfg.to_dict(), "state_dict": model.state_dict()}, tmp)
+    torch.save({"format": "djepa-aligner", "config": cfg.to_dict(),
+                "models": {t: m.state_dict() for t, m in models.items()}}, tmp)
     os.replace(tmp, path)
 
 
-def load_aligner(path: str) -> Aligner:
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+def load_aligners(path: str) -> dict[str, Aligner]:
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is a clear error
+        raise ValueError(f"{path} is not a readable aligner checkpoint ({type(e).__name__})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != "djepa-aligner":
         raise ValueError(f"{path} is not an aligner checkpoint (written by `djepa data align --save-model`)")
-    model = Aligner(AlignerConfig(**ckpt["config"]))
-    try:
-        model.load_state_dict(ckpt["state_dict"])
-    except RuntimeError as e:
-        raise ValueError(f"{path}: weights do not match the aligner of its config ({e})") from None
-    model.eval()
-    return model
+    cfg = AlignerConfig(**ckpt["config"])
+    models = {}
+    for task, state in ckpt["models"].items():
+        model = Aligner(cfg)
+        try:
+            model.load_state_dict(state)
+        except RuntimeError as e:
+            raise ValueError(f"{path}: weights of {task!r} do not match the aligner of its config ({e})") from None
+        models[task] = model.eval()
+    return models

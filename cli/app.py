@@ -399,7 +399,7 @@ def data_align(
     out_path: Path = typer.Option(..., "--out", "-o", help="Pairs store to write (method 'gtcc')."),
     model: Optional[Path] = typer.Option(None, "--model", help="Use this trained aligner instead of training one."),
     save_model: Optional[Path] = typer.Option(None, "--save-model", help="Save the trained aligner here (.pt)."),
-    steps: int = typer.Option(300, help="Training steps."),
+    steps: int = typer.Option(1000, help="Training steps."),
     size: int = typer.Option(48, help="Frames are resized to SIZE x SIZE for the aligner."),
     dim: int = typer.Option(32, help="Embedding dimension."),
     temperature: float = typer.Option(0.1, help="Soft nearest-neighbour temperature."),
@@ -422,7 +422,8 @@ def data_align(
 
             def on_event(ev):
                 if ev["phase"] == "train":
-                    bar.update(job, completed=ev["step"], description=f"train loss {ev['loss']:.3f}")
+                    bar.update(job, completed=ev["step"], total=ev["steps"],
+                               description=f"train {ev.get('task', '')} loss {ev['loss']:.3f}")
                 else:
                     bar.update(job, completed=ev["done"], total=ev["total"], description="align pairs")
 
@@ -441,7 +442,7 @@ def data_align(
 def data_align_eval(
     pairs: Path = typer.Option(..., "--pairs", help="Retargeted pairs store (exact maps = ground truth)."),
     model: Optional[Path] = typer.Option(None, "--model", help="Use this trained aligner instead of training one."),
-    steps: int = typer.Option(300, help="Training steps."),
+    steps: int = typer.Option(1000, help="Training steps."),
     warps: int = typer.Option(1, help="Random time warps (with pauses) per pair."),
     size: int = typer.Option(48, help="Aligner frame size."),
     dim: int = typer.Option(32, help="Embedding dimension."),
@@ -449,6 +450,7 @@ def data_align_eval(
     mixture: int = typer.Option(2, help="GTCC mixture components (1 = TCC)."),
     window: int = typer.Option(5, help="Frames of context of the learned drop (odd)."),
     seed: int = typer.Option(0, help="Seed of training and warps."),
+    task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Only these tasks (repeat). Default: all."),
     as_json: bool = typer.Option(False, "--json", help="Print the full JSON report."),
 ):
     """Measure alignment against ground truth: warp the source episodes of retargeted pairs, align them
@@ -463,12 +465,13 @@ def data_align_eval(
 
             def on_event(ev):
                 if ev["phase"] == "train":
-                    bar.update(job, completed=ev["step"], description=f"train loss {ev['loss']:.3f}")
+                    bar.update(job, completed=ev["step"], total=ev["steps"],
+                               description=f"train {ev.get('task', '')} loss {ev['loss']:.3f}")
                 else:
                     bar.update(job, completed=ev["done"], total=ev["total"], description="evaluate")
 
             result = align_eval(str(pairs), cfg=cfg, model_path=str(model) if model else None, steps=steps,
-                                warps=warps, seed=seed, progress=on_event)
+                                warps=warps, seed=seed, tasks=list(task) if task else None, progress=on_event)
     except (StoreError, ValueError, OSError) as e:
         fail(str(e))
     if as_json:

@@ -6,7 +6,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from alignment.dtw import align, dtw_path, frame_map  # noqa: E402
+from alignment.dtw import align_embedded, dtw_path, frame_map  # noqa: E402
 from alignment.frames import Episode, to_tensor  # noqa: E402
 from alignment.losses import gtcc_loss  # noqa: E402
 from alignment.metrics import frame_errors  # noqa: E402
@@ -48,9 +48,8 @@ def test_warped_episode_is_aligned_back_to_itself_within_a_frame(toy):
     errors = []
     for ep in a:
         w = random_warp(len(ep.frames), rng)
-        zt, dt = (x.numpy() for x in model.embed(to_tensor(ep.frames)))
-        zs, _ = (x.numpy() for x in model.embed(to_tensor(ep.frames[w])))
-        fmap, conf, _ = align(zt, zs, cfg.temperature, dt)
+        e = model.embed(to_tensor(ep.frames))
+        fmap, conf, _ = align_embedded(e, e[w], cfg)
         errors.append(frame_errors(fmap, w))
         assert conf.min() >= 0 and conf.max() <= 1
     assert np.concatenate(errors).mean() <= 1.0
