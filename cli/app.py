@@ -384,6 +384,20 @@ def data_export(
               f"at {result['frames_per_s']:.0f} frames/s")
 
 
+def _training_progress(bar, steps: int, label: str):
+    """A progress callback for train-then-process jobs: training steps, then `label` items."""
+    job = bar.add_task("train", total=steps)
+
+    def on_event(ev):
+        if ev["phase"] == "train":
+            bar.update(job, completed=ev["step"], total=ev["steps"],
+                       description=f"train {ev.get('task', '')} loss {ev['loss']:.3f}")
+        else:
+            bar.update(job, completed=ev["done"], total=ev["total"], description=label)
+
+    return on_event
+
+
 def _aligner_config(size, dim, temperature, mixture, window):
     from alignment.model import AlignerConfig
 
@@ -418,14 +432,7 @@ def data_align(
     try:
         _check_writable(out_path)
         with _progress("aligning") as bar:
-            job = bar.add_task("train", total=steps)
-
-            def on_event(ev):
-                if ev["phase"] == "train":
-                    bar.update(job, completed=ev["step"], total=ev["steps"],
-                               description=f"train {ev.get('task', '')} loss {ev['loss']:.3f}")
-                else:
-                    bar.update(job, completed=ev["done"], total=ev["total"], description="align pairs")
+            on_event = _training_progress(bar, steps, "align pairs")
 
             result = align_stores(str(src), str(tgt), str(out_path), cfg=cfg, model_path=str(model) if model else None,
                                   save_model=str(save_model) if save_model else None, steps=steps, seed=seed,
@@ -461,14 +468,7 @@ def data_align_eval(
     cfg = _aligner_config(size, dim, temperature, mixture, window)
     try:
         with _progress("align-eval") as bar:
-            job = bar.add_task("train", total=steps)
-
-            def on_event(ev):
-                if ev["phase"] == "train":
-                    bar.update(job, completed=ev["step"], total=ev["steps"],
-                               description=f"train {ev.get('task', '')} loss {ev['loss']:.3f}")
-                else:
-                    bar.update(job, completed=ev["done"], total=ev["total"], description="evaluate")
+            on_event = _training_progress(bar, steps, "evaluate")
 
             result = align_eval(str(pairs), cfg=cfg, model_path=str(model) if model else None, steps=steps,
                                 warps=warps, seed=seed, tasks=list(task) if task else None, progress=on_event)
