@@ -79,10 +79,9 @@ def align_eval(pairs_path: str, *, cfg: AlignerConfig | None = None, model_path:
             n, m = len(t.frames), len(w)
             es, ps = es_full[w], ps_full[w]
             fmap, _, _ = align_embedded(et, es, cfg)
+            uniform = np.round(np.arange(n) * (m - 1) / max(n - 1, 1)).astype(int)
             pred = {"gtcc": (fmap, _nn(et.z, es.z), es.progress),
-                    "uniform": (np.round(np.arange(n) * (m - 1) / max(n - 1, 1)).astype(int),
-                                np.round(np.arange(n) * (m - 1) / max(n - 1, 1)).astype(int),
-                                np.arange(m) / max(m - 1, 1)),
+                    "uniform": (uniform, uniform, np.arange(m) / max(m - 1, 1)),
                     "pixel_dtw": (align(pt, ps)[0], _nn(pt, ps), arc_progress(ps))}
             for method, (fm, nn, prog) in pred.items():
                 e, tau, pe = acc[method][t.task]

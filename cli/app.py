@@ -398,12 +398,13 @@ def _training_progress(bar, steps: int, label: str):
     return on_event
 
 
-def _aligner_config(size, dim, temperature, mixture, window):
+def _aligner_config(size, dim, temperature, mixture, window, per_task=True):
     from alignment.model import AlignerConfig
 
     if size < 16 or dim < 2 or temperature <= 0 or mixture < 1 or window < 1 or window % 2 == 0:
         fail("aligner settings: --size >= 16, --dim >= 2, --temperature > 0, --mixture >= 1, odd --window >= 1")
-    return AlignerConfig(size=size, dim=dim, temperature=temperature, mixture=mixture, window=window)
+    return AlignerConfig(size=size, dim=dim, temperature=temperature, mixture=mixture, window=window,
+                         per_task=per_task)
 
 
 @data_app.command("align")
@@ -419,6 +420,7 @@ def data_align(
     temperature: float = typer.Option(0.1, help="Soft nearest-neighbour temperature."),
     mixture: int = typer.Option(2, help="GTCC mixture components of the matching distribution (1 = TCC)."),
     window: int = typer.Option(5, help="Frames of context of the learned drop (odd)."),
+    per_task: bool = typer.Option(True, "--per-task/--shared", help="One aligner per task, or one shared by all tasks."),
     seed: int = typer.Option(0, help="Training seed."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a pairs store made with other settings."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
@@ -428,7 +430,7 @@ def data_align(
     from alignment.stage import align_stores
     from pipelines.store import StoreError
 
-    cfg = _aligner_config(size, dim, temperature, mixture, window)
+    cfg = _aligner_config(size, dim, temperature, mixture, window, per_task)
     try:
         _check_writable(out_path)
         with _progress("aligning") as bar:
@@ -456,6 +458,7 @@ def data_align_eval(
     temperature: float = typer.Option(0.1, help="Soft nearest-neighbour temperature."),
     mixture: int = typer.Option(2, help="GTCC mixture components (1 = TCC)."),
     window: int = typer.Option(5, help="Frames of context of the learned drop (odd)."),
+    per_task: bool = typer.Option(True, "--per-task/--shared", help="One aligner per task, or one shared by all tasks."),
     seed: int = typer.Option(0, help="Seed of training and warps."),
     task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Only these tasks (repeat). Default: all."),
     as_json: bool = typer.Option(False, "--json", help="Print the full JSON report."),
@@ -465,7 +468,7 @@ def data_align_eval(
     from alignment.evaluate import METHODS, align_eval
     from pipelines.store import StoreError
 
-    cfg = _aligner_config(size, dim, temperature, mixture, window)
+    cfg = _aligner_config(size, dim, temperature, mixture, window, per_task)
     try:
         with _progress("align-eval") as bar:
             on_event = _training_progress(bar, steps, "evaluate")

@@ -133,7 +133,7 @@ class Recorder:
         sim, f = self.sim, self.frames
         sim.refresh()
         if self.ticks == 0 and not self.track:
-            self.track_tick()
+            self.track_tick(fresh=True)
         if self.renderer is not None:
             f["rgb"].append(self.renderer.render(sim.data).copy())
         f["state"].append(sim.state())
@@ -143,17 +143,20 @@ class Recorder:
         f["object_pose"].append(sim.body_poses(list(self.objects)) if self.objects else np.zeros((0, 7)))
         f["sim_state"].append(sim.get_state())
 
-    def track_tick(self) -> None:
-        """Append the control-rate row (TCP pose at this tick, gripper command of the period ending here)."""
+    def track_tick(self, fresh: bool = False) -> None:
+        """Append the control-rate row (TCP pose at this tick, gripper command of the period ending
+        here); `fresh`: the kinematics were just recomputed (a recorded tick)."""
         sim = self.sim
-        mujoco.mj_kinematics(sim.model, sim.data)
+        if not fresh:
+            mujoco.mj_kinematics(sim.model, sim.data)
         self.track.append(np.concatenate([sim.eef_pose(), [sim.gripper_command]]))
 
     def on_control(self, sim: Sim) -> None:
         self.ticks += 1
-        if self.ticks % self.every == 0:
+        recorded = self.ticks % self.every == 0
+        if recorded:
             self.record()
-        self.track_tick()
+        self.track_tick(fresh=recorded)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.frames.items() if len(v)}

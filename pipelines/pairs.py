@@ -147,7 +147,7 @@ def check_pairs(store: EpisodeStore, source: EpisodeStore, target: EpisodeStore)
     if not store.n_episodes:
         return []
     m, sm, tm = store.meta_table(), source.meta_table(), target.meta_table()
-    lengths = store.meta_table()["length"]
+    lengths = m["length"]
     fmap = store.frames("frame_map")
     ends = store.episode_ends
     out = []

@@ -67,7 +67,7 @@ def test_frame_maps_are_monotone_and_in_bounds():
         assert len(fm) == n and fm.min() >= 0 and fm.max() <= m - 1 and np.all(np.diff(fm) >= 0)
 
 
-def test_mixture_of_one_is_tcc_and_drops_lower_the_loss_of_unmatched_frames():
+def test_losses_are_finite_and_uniform_drops_leave_the_cycle_loss_unchanged():
     g = torch.Generator().manual_seed(0)
     u, v = torch.randn(12, 8, generator=g), torch.randn(15, 8, generator=g)
     base = AlignerConfig(dim=8, mixture=1, drop_weight=0.0)

@@ -175,7 +175,7 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
     has_video, has_sa = image_key in keys, "state" in keys and "action" in keys
     features = {}
     if has_video:
-        h, w = store._array(image_key).shape[1:3]
+        h, w = store.frames(image_key, 0, 1).shape[1:3]
         features[vkey] = {"dtype": "video", "shape": [int(h), int(w), 3], "names": ["height", "width", "channels"],
                           "info": {"video.height": int(h), "video.width": int(w), "video.codec": "h264",
                                    "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": fps,

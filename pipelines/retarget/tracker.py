@@ -48,7 +48,6 @@ def arm_link_geoms(scene: Scene) -> list[int]:
     """Colliding geoms of the arm links (the gripper excluded: it is meant to touch things)."""
     m = scene.model
     arm = np.setdiff1d(scene.robot_geoms, scene.gripper_geoms)
-    # The last links next to the gripper move with it and approach surfaces by design.
     return [int(g) for g in arm if m.geom_contype[g] or m.geom_conaffinity[g]]
 
 
