@@ -26,8 +26,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 data_app = typer.Typer(help="Make, inspect, render and view datasets (Zarr episode stores).", no_args_is_help=True)
-train_app = typer.Typer(help="Train the Demo-JEPA models (encoder, world model, Dreamer Predictor). Not built yet.")
-eval_app = typer.Typer(help="Evaluate predictors and closed-loop imitation. Not built yet.")
+train_app = typer.Typer(help="Train the Demo-JEPA models: the JEPA encoder and the stage-0 world model "
+                             "(the Dreamer Predictor and stage 2 are not built yet).", no_args_is_help=True)
+eval_app = typer.Typer(help="Evaluate trained models (the world model; closed-loop imitation is not built yet).",
+                       no_args_is_help=True)
 app.add_typer(data_app, name="data")
 app.add_typer(train_app, name="train")
 app.add_typer(eval_app, name="eval")
@@ -522,6 +524,150 @@ def data_render(
     err.print(f"rendered {result['frames']} frames into {result['key']} at {result['frames_per_s']:.1f} frames/s")
 
 
+# ---------------------------------------------------------------------- training
+def _model_config(config: str, overrides: list[str]):
+    """A preset / YAML config plus `--set section.field=value` overrides (values parsed as YAML)."""
+    import yaml
+
+    from demojepa.config import ConfigError, load_config
+
+    pairs = {}
+    for o in overrides:
+        if "=" not in o:
+            fail(f"--set expects section.field=value, got {o!r}")
+        k, v = o.split("=", 1)
+        pairs[k.strip()] = yaml.safe_load(v)
+    try:
+        return load_config(config, pairs)
+    except ConfigError as e:
+        fail(str(e))
+
+
+def _fit_progress(bar, label: str):
+    job = bar.add_task(label, total=None)
+
+    def on_row(row):
+        bar.update(job, completed=row["step"], total=row["total"],
+                   description=f"loss {row['loss']:.4f}  {row['samples_per_s']:.0f} samples/s")
+
+    return on_row
+
+
+def _fit_summary(result, extra: dict) -> dict:
+    return {**extra, "run_dir": result.run_dir, "steps": result.steps, "total_steps": result.total_steps,
+            "resumed_from": result.resumed_from, "final_loss": result.loss,
+            "samples_per_s": result.samples_per_s, "wall_s": result.wall_s, "validation": result.val,
+            "complete": result.steps >= result.total_steps}
+
+
+_CONFIG_HELP = "Preset (tiny, base, paper) or a YAML file of the same shape (configs/model/)."
+_SET_HELP = "Override one config field, e.g. --set stage0.optim.total=50 (repeatable)."
+
+
+@train_app.command("encoder")
+def train_encoder_cmd(
+    store: Path = typer.Option(..., "--store", help="Episode store whose frames to learn from."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
+    overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Self-supervised V-JEPA pretraining of the encoder E: masked spatio-temporal blocks, a predictor
+    regressing an EMA target encoder's features, L1. Writes OUT/encoder.safetensors (+ .json)."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.data import DataError
+    from demojepa.train.encoder import train_encoder
+    from pipelines.store import StoreError
+
+    cfg = _model_config(config, overrides)
+    try:
+        with _progress("encoder") as bar:
+            result = train_encoder(str(store), cfg, out_dir, max_steps=max_steps, progress=_fit_progress(bar, "train"))
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    summary = _fit_summary(result, {"stage": "encoder", "store": str(store), "config": cfg.name,
+                                    "encoder": str(out_dir / "encoder.safetensors")})
+    if as_json:
+        return emit_json(summary)
+    err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
+              f"{result.samples_per_s:.1f} samples/s; encoder in {out_dir}")
+
+
+@train_app.command("stage0")
+def train_stage0_cmd(
+    store: Path = typer.Option(..., "--store", help="Target store (frames, states, actions)."),
+    encoder: Path = typer.Option(..., "--encoder", help="A `djepa train encoder` run directory, its "
+                                 "encoder.safetensors, or a V-JEPA 2 checkpoint file (.pt/.pth)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
+    overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Stage 0: the action-conditioned world model F_wm (V-JEPA 2-AC) on the frozen encoder's latents;
+    teacher-forcing + rollout L1. Writes OUT/world_model.safetensors and OUT/encoder.safetensors."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.data import DataError
+    from demojepa.train.stage0 import train_stage0
+    from pipelines.store import StoreError
+
+    cfg = _model_config(config, overrides)
+    try:
+        with _progress("stage 0") as bar:
+            enc_job = bar.add_task("encode frames", total=None)
+            result = train_stage0(str(store), cfg, out_dir, str(encoder), max_steps=max_steps,
+                                  progress=_fit_progress(bar, "train"),
+                                  encode_progress=lambda d, n: bar.update(enc_job, completed=d, total=n))
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    summary = _fit_summary(result, {"stage": "stage0", "store": str(store), "config": cfg.name,
+                                    "encoder": str(encoder), "world_model": str(out_dir / "world_model.safetensors")})
+    if as_json:
+        return emit_json(summary)
+    err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
+              f"{result.samples_per_s:.1f} samples/s; world model in {out_dir}")
+
+
+@eval_app.command("world-model")
+def eval_world_model_cmd(
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="A `djepa train stage0` run directory."),
+    store: Path = typer.Option(..., "--store", help="Store to evaluate on: the training store (its held-out "
+                               "validation episodes are used) or another store of the same arm (all episodes)."),
+    steps: int = typer.Option(3, help="Rollout horizon k (1..k-step errors)."),
+    windows: int = typer.Option(256, help="Held-out windows to evaluate (a seeded sample)."),
+    random_actions: int = typer.Option(16, help="Wrong actions per transition in the action-sensitivity check."),
+    seed: int = typer.Option(0),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Held-out latent prediction error of 1..k-step rollouts vs the copy-last baseline, and whether
+    the recorded action gives lower energy than other actions."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.data import DataError
+    from demojepa.evaluate.world_model import eval_world_model
+    from pipelines.store import StoreError
+
+    if steps < 1 or windows < 1 or random_actions < 1:
+        fail("--steps, --windows and --random-actions must be >= 1")
+    try:
+        with _progress("eval world model") as bar:
+            job = bar.add_task("rollouts", total=None)
+            result = eval_world_model(str(checkpoint), str(store), steps=steps, max_windows=windows,
+                                      random_actions=random_actions, seed=seed,
+                                      progress=lambda d, n: bar.update(job, completed=d, total=n))
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    table = Table("steps", "world model L1", "copy-last L1", "ratio")
+    for r in result["rollout"]:
+        table.add_row(str(r["step"]), f"{r['error']:.4f}", f"{r['copy_last']:.4f}", f"{r['ratio']:.3f}")
+    out.print(table)
+    a = result["action_sensitivity"]
+    out.print(f"recorded action has lower energy than a random one in {100 * a['fraction_recorded_lower']:.1f} % "
+              f"of {a['comparisons']} comparisons ({result['windows']} held-out windows, {result['held_out']})")
+
+
 # ---------------------------------------------------------------------- quick start
 @app.command()
 def quickstart(
@@ -529,9 +675,12 @@ def quickstart(
     episodes: int = typer.Option(2, help="Episodes per task."),
     workers: int = typer.Option(2, help="Worker processes."),
     source: str = typer.Option("sawyer", help="Arm that replays the Panda episodes (cross-embodiment pairs)."),
+    train: bool = typer.Option(True, "--train/--no-train", help="Also train the tiny encoder and world model "
+                               "(stage 0) on the Panda store and evaluate it (a few minutes on a CPU)."),
 ):
     """Run the main job on small built-in defaults: a small Panda dataset of three tasks, its replay on
-    a Sawyer (source store + exact pairs), and videos (each episode; each pair side by side)."""
+    a Sawyer (source store + exact pairs), videos (each episode; each pair side by side), then the
+    `tiny` JEPA encoder and stage-0 world model trained on the Panda store and evaluated."""
     from pipelines.generate import GenerateConfig, generate
     from pipelines.pairs import open_pairs
     from pipelines.retarget.stage import RetargetConfig, retarget
@@ -568,8 +717,27 @@ def quickstart(
                             "png": str(contact_sheet(f"{stem}.png", frames))})
     result = {"generate": summary.to_dict(), "store": s.summary(), "retarget": rt.to_dict(),
               "videos": videos, "pair_videos": pair_videos}
+    if train:
+        result["training"] = _quickstart_training(out_dir, str(store_path))
     (out_dir / "summary.json").write_text(json.dumps(result, indent=2, default=_json_default))
     emit_json(result)
+
+
+def _quickstart_training(out_dir: Path, store: str) -> dict:
+    """Encoder, stage 0 and the world-model evaluation with the `tiny` preset."""
+    from demojepa.config import load_config
+    from demojepa.evaluate.world_model import eval_world_model
+    from demojepa.train.encoder import train_encoder
+    from demojepa.train.stage0 import train_stage0
+
+    cfg = load_config("tiny")
+    enc_dir, s0_dir = out_dir / "encoder", out_dir / "stage0"
+    with _progress("quickstart") as bar:
+        enc = train_encoder(store, cfg, enc_dir, progress=_fit_progress(bar, "encoder"))
+        s0 = train_stage0(store, cfg, s0_dir, str(enc_dir), progress=_fit_progress(bar, "world model"))
+    evaluation = eval_world_model(str(s0_dir), store)
+    return {"encoder": _fit_summary(enc, {"stage": "encoder"}), "stage0": _fit_summary(s0, {"stage": "stage0"}),
+            "eval_world_model": evaluation}
 
 
 # ---------------------------------------------------------------------- helpers

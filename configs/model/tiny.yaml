@@ -1,0 +1,19 @@
+# CPU preset: a few minutes on 2 cores; the tests and the quick start use it.
+name: tiny
+encoder: {img_size: 128, patch_size: 16, tubelet: 2, embed_dim: 96, depth: 4, heads: 4, mlp_ratio: 4.0}
+pretrain:
+  frames: 4
+  image_prob: 0.25
+  predictor_dim: 64
+  predictor_depth: 2
+  predictor_heads: 4
+  mask_blocks: 4
+  optim: {batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 300, warmup: 20}
+world_model: {dim: 128, depth: 4, heads: 4, mlp_ratio: 4.0, frame_causal: true}
+stage0:
+  frames: 4
+  rollout_steps: 2
+  cache_latents: true
+  optim: {batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 400, warmup: 20}
+data: {key: rgb, val_fraction: 0.15, workers: 0, in_memory: true}
+run: {seed: 0, log_every: 10, ckpt_every: 100, keep_checkpoints: 2}

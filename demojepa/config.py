@@ -1,0 +1,247 @@
+"""Typed training configs: YAML under `configs/model/`, validated on load.
+
+A config file is one `DemoJepaConfig`; every section is a strict model, so an unknown field or a
+value of the wrong type is an error that names the field (`encoder.depth: ...`). Presets:
+
+- `tiny`  — CPU, a few minutes; used by the tests and the quick start.
+- `base`  — one GPU.
+- `paper` — the paper's tables (crop 256, patch 16, tubelet 2, 8 context frames at 5 fps, predictor
+  depth 24 / width 1024 / 16 heads, frame-causal, AdamW 4.25e-4, 15 warm-up epochs, wd 0.04).
+
+`load_config("tiny")` reads a preset; `load_config("path/to/file.yaml")` a file of your own; both
+accept dotted overrides (`{"stage0.steps": 50}`), validated the same way.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+
+PRESET_DIR = Path(__file__).resolve().parents[1] / "configs" / "model"
+PRESETS = ("tiny", "base", "paper")
+
+
+class ConfigError(ValueError):
+    """A config file or override is invalid; the message names the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class EncoderConfig(_Strict):
+    """ViT video encoder `E` (V-JEPA 2 layout, 3-D RoPE attention). Frames are `img_size` px square."""
+
+    img_size: int = 128
+    patch_size: int = 16
+    tubelet: int = 2
+    embed_dim: int = 96
+    depth: int = 4
+    heads: int = 4
+    mlp_ratio: float = 4.0
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.img_size % self.patch_size:
+            raise ValueError(f"img_size ({self.img_size}) must be a multiple of patch_size ({self.patch_size})")
+        if self.embed_dim % self.heads:
+            raise ValueError(f"embed_dim ({self.embed_dim}) must be divisible by heads ({self.heads})")
+        if (self.embed_dim // self.heads) < 6:
+            raise ValueError("embed_dim / heads must be >= 6 (3-D RoPE needs two channels per axis)")
+        return self
+
+    @property
+    def grid(self) -> int:
+        """Patches per side; a frame has `grid ** 2` tokens."""
+        return self.img_size // self.patch_size
+
+
+class OptimConfig(_Strict):
+    """AdamW with linear warm-up then cosine decay to `min_lr`; lengths in `unit` (steps or epochs)."""
+
+    batch_size: int = 8
+    lr: float = 1e-3
+    min_lr: float = 1e-5
+    weight_decay: float = 0.04
+    betas: tuple[float, float] = (0.9, 0.999)
+    grad_clip: float = 1.0
+    unit: Literal["steps", "epochs"] = "steps"
+    total: float = 300
+    warmup: float = 20
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.batch_size < 1:
+            raise ValueError("batch_size must be >= 1")
+        if self.total <= 0 or not 0 <= self.warmup < self.total:
+            raise ValueError(f"need total > 0 and 0 <= warmup < total, got total={self.total}, warmup={self.warmup}")
+        if self.lr <= 0 or self.min_lr < 0:
+            raise ValueError("lr must be > 0 and min_lr >= 0")
+        return self
+
+
+class PretrainConfig(_Strict):
+    """V-JEPA self-supervised pretraining of `E`: masked spatio-temporal blocks, EMA target, L1."""
+
+    frames: int = 4                 # frames per clip (a multiple of encoder.tubelet)
+    image_prob: float = 0.25        # fraction of clips that are one frame repeated (as the world model sees)
+    predictor_dim: int = 64
+    predictor_depth: int = 2
+    predictor_heads: int = 4
+    mask_blocks: int = 4            # spatial blocks masked through all time steps (tube masking)
+    mask_scale: tuple[float, float] = (0.1, 0.2)   # each block's area as a fraction of the frame
+    mask_aspect: tuple[float, float] = (0.75, 1.5)
+    ema: tuple[float, float] = (0.996, 1.0)        # EMA momentum, linearly from first to second
+    optim: OptimConfig = OptimConfig()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not 0 <= self.image_prob <= 1:
+            raise ValueError("image_prob must be in [0, 1]")
+        if not 0 < self.mask_scale[0] <= self.mask_scale[1] < 1:
+            raise ValueError("mask_scale must satisfy 0 < lo <= hi < 1")
+        if self.predictor_dim % self.predictor_heads:
+            raise ValueError("predictor_dim must be divisible by predictor_heads")
+        return self
+
+
+class WorldModelConfig(_Strict):
+    """Action-conditioned predictor `F_wm` (V-JEPA 2-AC): frames of `[action, state, patches]` tokens."""
+
+    dim: int = 128
+    depth: int = 4
+    heads: int = 4
+    mlp_ratio: float = 4.0
+    frame_causal: bool = True
+    residual: bool = True           # predict z_{t+1} - z_t (starts at copy-last); paper preset: false
+    action_dim: int = 7
+    state_dim: int = 7
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.frame_causal:
+            raise ValueError("frame_causal must be true: the planner rolls the model out frame by frame")
+        if self.dim % self.heads or (self.dim // self.heads) < 6:
+            raise ValueError("world_model.dim must be divisible by heads with dim / heads >= 6")
+        return self
+
+
+class Stage0Config(_Strict):
+    """Stage-0 training of `F_wm` on windows of `frames` consecutive recorded frames."""
+
+    frames: int = 4                 # context frames per window (the paper: 8 at 5 fps)
+    rollout_steps: int = 2          # steps of the rollout loss (1 = teacher forcing only)
+    rollout_weight: float = 1.0
+    loss: Literal["l1", "smooth_l1"] = "l1"   # V-JEPA 2-AC: l1
+    smooth_l1_beta: float = 0.05
+    cache_latents: bool = True      # encode the store once (frozen E, no augmentation); off for big stores
+    optim: OptimConfig = OptimConfig()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.frames < 2:
+            raise ValueError("frames must be >= 2 (a window predicts frames 1.. from 0..)")
+        if not 1 <= self.rollout_steps < self.frames:
+            raise ValueError(f"rollout_steps must be in [1, frames - 1], got {self.rollout_steps}")
+        return self
+
+
+class DataConfig(_Strict):
+    """Which frames to read and how to split: validation episodes are whole, held-out scenes."""
+
+    key: str = "rgb"
+    val_fraction: float = 0.15
+    workers: int = 0
+    in_memory: bool = True          # load the store's frames into RAM once (small stores)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError("val_fraction must be in [0, 1)")
+        return self
+
+
+class RunConfig(_Strict):
+    seed: int = 0
+    log_every: int = 10
+    ckpt_every: int = 100
+    keep_checkpoints: int = 2
+    bf16: bool = True               # autocast on CUDA only; CPU runs in fp32
+
+
+class DemoJepaConfig(_Strict):
+    name: str = "custom"
+    encoder: EncoderConfig = EncoderConfig()
+    pretrain: PretrainConfig = PretrainConfig()
+    world_model: WorldModelConfig = WorldModelConfig()
+    stage0: Stage0Config = Stage0Config()
+    data: DataConfig = DataConfig()
+    run: RunConfig = RunConfig()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.pretrain.frames % self.encoder.tubelet:
+            raise ValueError(f"pretrain.frames ({self.pretrain.frames}) must be a multiple of encoder.tubelet")
+        return self
+
+    def to_dict(self) -> dict:
+        return self.model_dump(mode="json")
+
+
+def _set_dotted(raw: dict, key: str, value: Any) -> None:
+    node = raw
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {key!r}: {p!r} is not a section")
+    node[parts[-1]] = value
+
+
+def _lists_to_tuples(x):
+    if isinstance(x, dict):
+        return {k: _lists_to_tuples(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return tuple(_lists_to_tuples(v) for v in x)
+    return x
+
+
+def _format(err: ValidationError, where: str) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-after"))
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown field"
+        lines.append(f"{loc or '(config)'}: {msg}")
+    return f"{where}: " + "; ".join(lines)
+
+
+def config_from_dict(raw: dict, where: str = "config") -> DemoJepaConfig:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: expected a mapping of config sections")
+    try:
+        return DemoJepaConfig.model_validate(_lists_to_tuples(raw))
+    except ValidationError as e:
+        raise ConfigError(_format(e, where)) from None
+
+
+def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> DemoJepaConfig:
+    """A preset name (`tiny`, `base`, `paper`) or a YAML path, plus dotted overrides."""
+    path = Path(name_or_path)
+    if str(name_or_path) in PRESETS:
+        path = PRESET_DIR / f"{name_or_path}.yaml"
+    elif not path.exists():
+        raise ConfigError(f"config {name_or_path!r} is neither a preset ({', '.join(PRESETS)}) nor a file")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping of config sections")
+    for k, v in (overrides or {}).items():
+        _set_dotted(raw, k, v)
+    return config_from_dict(raw, str(path))

@@ -1,0 +1,184 @@
+"""Training data read straight from the episode stores (Zarr, `pipelines.store`).
+
+- `split_episodes`: train / validation split by *episode* (= scene): per task a seeded fraction of
+  the episodes is held out whole, so validation scenes are never trained on.
+- `StoreFrames`: frames, states and actions of the chosen episodes, in RAM (`in_memory`) or read
+  from the store per window (opened lazily in each loader worker).
+- `ClipDataset` (encoder pretraining) and `WindowDataset` (world model): windows of consecutive
+  recorded frames that never cross an episode boundary.
+- `EpochBatchSampler`: a seeded permutation per epoch, sharded over ranks, that can start from any
+  batch of any epoch: the data position a checkpoint records.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from pipelines.store import EpisodeStore
+
+
+class DataError(ValueError):
+    """The store cannot feed this training stage; the message says what is missing."""
+
+
+@dataclass(frozen=True)
+class Split:
+    train: list[int]
+    val: list[int]
+
+
+def split_episodes(store: EpisodeStore, val_fraction: float, seed: int) -> Split:
+    """Hold out round(val_fraction * n) episodes of each task (at least one when the task has >= 2
+    episodes and val_fraction > 0); the rest train. Deterministic in `seed`."""
+    tasks = store.meta_table().get("task", np.array(["?"] * store.n_episodes))
+    rng = np.random.default_rng(seed)
+    train, val = [], []
+    for task in sorted(set(tasks.tolist())):
+        eps = np.flatnonzero(tasks == task)
+        eps = eps[rng.permutation(len(eps))]
+        k = int(round(val_fraction * len(eps)))
+        if val_fraction > 0 and len(eps) >= 2:
+            k = min(max(k, 1), len(eps) - 1)
+        val += eps[:k].tolist()
+        train += eps[k:].tolist()
+    return Split(sorted(train), sorted(val))
+
+
+class StoreFrames:
+    """Frames (`key`), state and action rows of some episodes of a store.
+
+    `episodes` are store episode indices; `segments[i] = (global_start, length)` of each. With
+    `in_memory` the arrays are read once; otherwise each window reads its rows from the store,
+    which each worker process opens for itself."""
+
+    def __init__(self, path: str, episodes: list[int], key: str = "rgb", in_memory: bool = True,
+                 need_actions: bool = True):
+        self.path, self.key, self.in_memory = str(path), key, in_memory
+        with EpisodeStore.open(path) as store:
+            if key not in store.keys:
+                raise DataError(f"store {path} has no data array {key!r}; keys: {', '.join(store.keys)}")
+            for k in ("state",) + (("action",) if need_actions else ()):
+                if k not in store.keys:
+                    raise DataError(f"store {path} has no {k!r} array (a source store from retargeting or an "
+                                    f"import without actions?); this stage trains on a target store with "
+                                    f"states and actions")
+            slices = [store.episode_slice(e) for e in episodes]
+            self.segments = [(sl.start, sl.stop - sl.start) for sl in slices]
+            self.frame_shape = tuple(store.frames(key, 0, 1).shape[1:]) if store.n_frames else ()
+            self.robot = store.attrs.get("robot")
+            self.fps = store.attrs.get("fps")
+            self.keys = [key, "state"] + (["action"] if need_actions else [])
+            self._mem = None
+            if in_memory:
+                self._mem = {k: np.concatenate([store.frames(k, s, s + n) for s, n in self.segments])
+                             if self.segments else np.zeros((0,)) for k in self.keys}
+        self.episodes = list(episodes)
+        offsets = np.cumsum([0] + [n for _, n in self.segments])
+        self._local = offsets            # row of each episode in the in-memory arrays
+        self._store = None
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_store"] = None
+        return d
+
+    def rows(self, k: str, episode: int, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) of episode number `episode` (position in `episodes`) of array `k`."""
+        if self._mem is not None:
+            o = self._local[episode]
+            return self._mem[k][o + start:o + stop]
+        if self._store is None:
+            self._store = EpisodeStore.open(self.path)
+        g = self.segments[episode][0]
+        return self._store.frames(k, g + start, g + stop)
+
+    def all_rows(self, k: str) -> np.ndarray:
+        if self._mem is not None:
+            return self._mem[k]
+        return np.concatenate([self.rows(k, i, 0, n) for i, (_, n) in enumerate(self.segments)])
+
+    def windows(self, length: int) -> np.ndarray:
+        """(W, 2) (episode position, start) of every window of `length` frames inside one episode."""
+        out = [(i, s) for i, (_, n) in enumerate(self.segments) for s in range(n - length + 1)]
+        return np.array(out, dtype=np.int64).reshape(-1, 2)
+
+
+class ClipDataset(Dataset):
+    """Clips of `frames` consecutive frames for V-JEPA pretraining; a fraction `image_prob` of them
+    (chosen by the sample's seed) is one frame repeated, as the world model will present frames."""
+
+    def __init__(self, source: StoreFrames, frames: int, image_prob: float = 0.0):
+        self.source, self.frames, self.image_prob = source, frames, image_prob
+        self.index = source.windows(frames)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, item) -> dict:
+        i, seed = item if isinstance(item, tuple) else (item, 0)
+        ep, s = self.index[i]
+        rgb = self.source.rows(self.source.key, ep, s, s + self.frames)
+        if self.image_prob > 0 and np.random.default_rng(seed).random() < self.image_prob:
+            rgb = np.repeat(rgb[:1], self.frames, axis=0)
+        return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb))}
+
+
+class WindowDataset(Dataset):
+    """Windows of `frames` consecutive frames with their states and actions, for the world model.
+
+    With `latents` (the frozen encoder's layer-normed output for every row of `source`, in order) the
+    window carries `h` (T, N, D) instead of frames."""
+
+    def __init__(self, source: StoreFrames, frames: int, latents: torch.Tensor | None = None):
+        self.source, self.frames, self.latents = source, frames, latents
+        self.index = source.windows(frames)
+        if latents is not None and len(latents) != int(source._local[-1]):
+            raise DataError("latents do not cover the source's frames")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, item) -> dict:
+        i = item[0] if isinstance(item, tuple) else item
+        ep, s = self.index[i]
+        e = s + self.frames
+        out = {"state": torch.from_numpy(self.source.rows("state", ep, s, e).astype(np.float32)),
+               "action": torch.from_numpy(self.source.rows("action", ep, s, e).astype(np.float32))}
+        if self.latents is not None:
+            o = int(self.source._local[ep])
+            out["h"] = self.latents[o + s:o + e]
+        else:
+            out["rgb"] = torch.from_numpy(np.ascontiguousarray(self.source.rows(self.source.key, ep, s, e)))
+        return out
+
+
+class EpochBatchSampler(Sampler):
+    """Batches of (index, sample seed) from a seeded permutation per epoch.
+
+    Rank `rank` of `world` takes every world-th batch-sized slice. `position = (epoch, batch)` is
+    where iteration starts (a resumed run continues with the batch it would have drawn next)."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world: int = 1):
+        if n < batch_size * world:
+            raise DataError(f"{n} training windows is fewer than one batch ({batch_size} x {world} ranks); "
+                            f"make more episodes or lower the batch size")
+        self.n, self.batch_size, self.seed, self.rank, self.world = n, batch_size, seed, rank, world
+        self.epoch, self.start = 0, 0
+
+    def __len__(self) -> int:
+        return self.n // (self.batch_size * self.world)
+
+    def set_position(self, epoch: int, batch: int) -> None:
+        self.epoch, self.start = epoch, batch
+
+    def __iter__(self):
+        perm = torch.randperm(self.n, generator=torch.Generator().manual_seed(self.seed * 1009 + self.epoch))
+        B = self.batch_size
+        for b in range(self.start, len(self)):
+            j = (b * self.world + self.rank) * B
+            idx = perm[j:j + B].tolist()
+            yield [(i, (self.seed * 1_000_003 + self.epoch) * 100_003 + i) for i in idx]

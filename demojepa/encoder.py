@@ -1,0 +1,94 @@
+"""The JEPA video encoder `E`: a ViT over tubelets (V-JEPA 2 layout, 3-D RoPE, no position table).
+
+A clip (B, 3, T, H, W) becomes T / tubelet x (H / p) x (W / p) tokens of `embed_dim` channels,
+time-major. The world model and the planner encode *single frames*: `encode_frames` repeats each
+frame `tubelet` times (as V-JEPA 2-AC does), so `z_t = E(o_t)` has (H / p)^2 tokens per frame.
+Pixels are normalised with the ImageNet mean / std, as in V-JEPA.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from demojepa.config import EncoderConfig
+from demojepa.layers import Block, grid_positions, init_weights
+
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+
+def to_video(rgb: torch.Tensor) -> torch.Tensor:
+    """uint8 frames (B, T, H, W, 3) -> normalised float video (B, 3, T, H, W)."""
+    x = rgb.permute(0, 4, 1, 2, 3).float().div_(255.0)
+    mean = torch.tensor(MEAN, device=x.device).view(1, 3, 1, 1, 1)
+    std = torch.tensor(STD, device=x.device).view(1, 3, 1, 1, 1)
+    return (x - mean) / std
+
+
+class PatchEmbed3D(nn.Module):
+    def __init__(self, patch_size: int, tubelet: int, embed_dim: int, in_chans: int = 3):
+        super().__init__()
+        self.proj = nn.Conv3d(in_chans, embed_dim, kernel_size=(tubelet, patch_size, patch_size),
+                              stride=(tubelet, patch_size, patch_size))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.proj(x).flatten(2).transpose(1, 2)            # (B, T' * H' * W', D)
+
+
+class VisionTransformer(nn.Module):
+    def __init__(self, cfg: EncoderConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.patch_embed = PatchEmbed3D(cfg.patch_size, cfg.tubelet, cfg.embed_dim)
+        self.blocks = nn.ModuleList(Block(cfg.embed_dim, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.depth))
+        self.norm = nn.LayerNorm(cfg.embed_dim, eps=1e-6)
+        init_weights(self)
+
+    @property
+    def embed_dim(self) -> int:
+        return self.cfg.embed_dim
+
+    def check_frames(self, H: int, W: int) -> None:
+        if (H, W) != (self.cfg.img_size, self.cfg.img_size):
+            raise ValueError(f"frames are {H}x{W} px but the encoder expects {self.cfg.img_size}x{self.cfg.img_size}; "
+                             f"re-render the store (`djepa data render --size {self.cfg.img_size}`) and use that key, "
+                             f"or set encoder.img_size")
+
+    def forward(self, video: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
+        """video (B, 3, T, H, W) -> tokens (B, N, D). `keep` (B, K) indices: encode only those tokens
+        (the context of a masked clip), each at its own position."""
+        B, _, T, H, W = video.shape
+        p, tt = self.cfg.patch_size, self.cfg.tubelet
+        if T % tt:
+            raise ValueError(f"clip of {T} frames is not a multiple of the tubelet ({tt})")
+        x = self.patch_embed(video)
+        pos = grid_positions(T // tt, H // p, W // p, device=x.device)
+        if keep is not None:
+            x = torch.gather(x, 1, keep.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+            pos = pos[keep]                                          # (B, K, 3)
+        for blk in self.blocks:
+            x = blk(x, pos)
+        return self.norm(x)
+
+    def encode_frames(self, rgb: torch.Tensor) -> torch.Tensor:
+        """uint8 frames (B, T, H, W, 3) -> per-frame latents z (B, T, (H/p)^2, D), each frame encoded alone."""
+        B, T, H, W, _ = rgb.shape
+        self.check_frames(H, W)
+        video = to_video(rgb.reshape(B * T, 1, H, W, 3)).repeat(1, 1, self.cfg.tubelet, 1, 1)
+        z = self(video)
+        return z.view(B, T, -1, z.shape[-1])
+
+
+def encode_in_batches(encoder: VisionTransformer, rgb, batch: int = 64, device="cpu",
+                      progress=None) -> torch.Tensor:
+    """Encode many frames (N, H, W, 3) uint8 (numpy or tensor) -> (N, tokens, D) float32 on the CPU."""
+    out = []
+    encoder.eval()
+    with torch.inference_mode():
+        for i in range(0, len(rgb), batch):
+            x = torch.as_tensor(rgb[i:i + batch]).to(device)
+            out.append(encoder.encode_frames(x.unsqueeze(1))[:, 0].float().cpu())
+            if progress:
+                progress(min(i + batch, len(rgb)), len(rgb))
+    return torch.cat(out) if out else torch.empty(0)

@@ -1,0 +1,101 @@
+"""Loading the frozen encoder `E`: our exported models, or V-JEPA 2 ViT weights from a local file.
+
+A V-JEPA 2 checkpoint (facebookresearch/vjepa2 layout) is a `torch.save`d dict with the state dicts
+under `"encoder"` and `"target_encoder"` (keys prefixed `module.` and/or `backbone.` by DDP and the
+wrapper), plus `"predictor"`, `"opt"`, `"epoch"`... The ViT's own names (`patch_embed.proj`,
+`blocks.<i>.attn.qkv`, `norm`, ...) are ours too, so loading is a prefix strip. The architecture
+is read off the tensor shapes (width, depth, patch, tubelet, MLP ratio); the head count is not in
+the weights and comes from the config (V-JEPA 2 ViT-L: 16, ViT-g: 16). Nothing is ever downloaded.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import torch
+
+from demojepa.checkpoint import CheckpointError, load_model, load_state_strict
+from demojepa.config import EncoderConfig
+from demojepa.encoder import VisionTransformer
+
+VJEPA2_SUFFIXES = (".pt", ".pth", ".tar")
+
+
+def _strip(sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    out = {}
+    for k, v in sd.items():
+        for prefix in ("module.", "backbone."):
+            if k.startswith(prefix):
+                k = k[len(prefix):]
+        out[k] = v
+    return out
+
+
+def vjepa2_config(sd: dict[str, torch.Tensor], img_size: int, heads: int | None) -> EncoderConfig:
+    """Encoder config read off a V-JEPA 2 state dict's shapes (heads and image size given)."""
+    if "patch_embed.proj.weight" not in sd:
+        raise CheckpointError("not a V-JEPA 2 ViT state dict: no patch_embed.proj.weight "
+                              f"(keys start {sorted(sd)[:4]})")
+    if "pos_embed" in sd:
+        raise CheckpointError("this V-JEPA checkpoint uses a learned / sincos position table (V-JEPA 1); "
+                              "only the RoPE ViTs of V-JEPA 2 are supported")
+    w = sd["patch_embed.proj.weight"]
+    if w.ndim != 5:
+        raise CheckpointError(f"patch_embed.proj.weight has shape {tuple(w.shape)}; expected a Conv3d (video) stem")
+    dim, _, tubelet, patch, _ = w.shape
+    depth = 1 + max(int(m.group(1)) for k in sd if (m := re.match(r"blocks\.(\d+)\.", k)))
+    hidden = sd["blocks.0.mlp.fc1.weight"].shape[0]
+    heads = heads or max(1, dim // 64)
+    return EncoderConfig(img_size=img_size, patch_size=int(patch), tubelet=int(tubelet), embed_dim=int(dim),
+                         depth=depth, heads=heads, mlp_ratio=hidden / dim)
+
+
+def load_vjepa2(path: str | Path, img_size: int, heads: int | None = None,
+                key: str = "target_encoder") -> VisionTransformer:
+    """A V-JEPA 2 ViT from a local checkpoint file (the target encoder by default, else `encoder`)."""
+    try:
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - report any unreadable file the same way
+        raise CheckpointError(f"cannot read {path} as a V-JEPA 2 checkpoint: {e}") from None
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"{path}: expected a dict of state dicts")
+    sd = ckpt.get(key) or ckpt.get("encoder")
+    if sd is None:
+        sd = ckpt if "patch_embed.proj.weight" in _strip(ckpt) else None
+    if sd is None:
+        raise CheckpointError(f"{path}: no {key!r} or 'encoder' state dict (keys: {sorted(ckpt)[:6]})")
+    sd = _strip(sd)
+    model = VisionTransformer(vjepa2_config(sd, img_size, heads))
+    load_state_strict(model, sd, f"V-JEPA 2 checkpoint {path}")
+    return model
+
+
+def save_vjepa2(encoder: VisionTransformer, path: str | Path) -> None:
+    """Write `encoder` in the V-JEPA 2 checkpoint layout (DDP `module.backbone.` prefixes)."""
+    sd = {f"module.backbone.{k}": v for k, v in encoder.state_dict().items()}
+    torch.save({"encoder": sd, "target_encoder": dict(sd), "predictor": {}, "epoch": 0}, str(path))
+
+
+def load_encoder(spec: str | Path, img_size: int | None = None, heads: int | None = None) -> tuple[VisionTransformer, dict]:
+    """The frozen `E`: an exported encoder (run directory or `encoder.safetensors`) or a V-JEPA 2 file
+    (`.pt`, `.pth`, `.tar`; needs `img_size`). Returns the model (eval mode, no grad) and a description."""
+    p = Path(spec)
+    if p.suffix in VJEPA2_SUFFIXES:
+        if not p.exists():
+            raise CheckpointError(f"no V-JEPA 2 checkpoint at {p}")
+        if img_size is None:
+            raise CheckpointError("loading V-JEPA 2 weights needs the frame size (encoder.img_size)")
+        enc = load_vjepa2(p, img_size, heads)
+        info = {"kind": "encoder", "source": "vjepa2", "path": str(p), "encoder": enc.cfg.model_dump(mode="json")}
+    else:
+        tensors, meta = load_model(p, "encoder")
+        try:
+            cfg = EncoderConfig(**meta["encoder"])
+        except Exception as e:  # noqa: BLE001
+            raise CheckpointError(f"{p}: bad encoder config in its JSON ({e})") from None
+        enc = VisionTransformer(cfg)
+        load_state_strict(enc, tensors, f"encoder {p}")
+        info = {**meta, "path": str(p)}
+    enc.eval().requires_grad_(False)
+    return enc, info

@@ -1,0 +1,102 @@
+"""`djepa eval world-model`: how well `F_wm` predicts held-out episodes, against honest baselines.
+
+On held-out episodes (the run's validation split when the store is its training store, every
+episode of any other store):
+
+- **k-step latent error**: from a window's first frame, `rollout` with the recorded actions
+  (states integrated from the actions, exactly as the planner calls it) for 1..k steps; mean L1 to
+  the true layer-normed latents `h_{t+j}`, against the *copy-last* baseline `|h_t - h_{t+j}|`
+  (a model that predicts no change). Ratio < 1 = better than copying.
+- **action sensitivity**: for held-out transitions, the energy `|F_wm(h_t, s_t, a) - h_{t+1}|` of the
+  recorded action vs `random_actions` actions drawn from other held-out transitions (real actions,
+  the wrong ones); the fraction of (transition, random action) comparisons the recorded action wins.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from demojepa.data import DataError, StoreFrames
+from demojepa.train.stage0 import encode_source, load_stage0
+from demojepa.world_model import energy
+from pipelines.store import EpisodeStore
+
+
+def _same_store(a: str, b: str) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except OSError:
+        return False
+
+
+def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
+                     random_actions: int = 16, seed: int = 0, device: torch.device | None = None,
+                     progress: Callable[[int, int], None] | None = None) -> dict:
+    device = device or torch.device("cpu")
+    encoder, wm, meta = load_stage0(checkpoint, device)
+    with EpisodeStore.open(store) as s:
+        robot = s.attrs.get("robot")
+        n_eps = s.n_episodes
+    if meta.get("robot") and robot != meta["robot"]:
+        raise DataError(f"the world model was trained on a {meta['robot']} store; {store} is a {robot} store")
+    held_out = "validation split" if _same_store(store, meta["store"]) else "all episodes"
+    episodes = meta["split"]["val"] if held_out == "validation split" else list(range(n_eps))
+    if not episodes:
+        raise DataError(f"no held-out episodes: the run's validation split is empty (data.val_fraction = 0); "
+                        f"evaluate on another store")
+    source = StoreFrames(store, episodes, meta.get("data_key", "rgb"), in_memory=True)
+    encoder.check_frames(*source.frame_shape[:2])
+    h = encode_source(encoder, source, device)
+    states = torch.from_numpy(source.all_rows("state").astype(np.float32))
+    actions = torch.from_numpy(source.all_rows("action").astype(np.float32))
+    offsets = source._local
+    rng = np.random.default_rng(seed)
+
+    windows = source.windows(steps + 1)
+    if not len(windows):
+        raise DataError(f"held-out episodes are shorter than {steps + 1} frames")
+    windows = windows[np.sort(rng.choice(len(windows), size=min(max_windows, len(windows)), replace=False))]
+    rows = np.array([offsets[e] + s for e, s in windows])
+
+    err = np.zeros(steps)
+    copy = np.zeros(steps)
+    with torch.inference_mode():
+        for i in range(0, len(rows), 32):
+            r = torch.as_tensor(rows[i:i + 32])
+            idx = r[:, None] + torch.arange(steps + 1)[None]
+            hw, sw, aw = h[idx].to(device), states[idx].to(device), actions[idx].to(device)
+            pred = torch.stack([wm.rollout(hw[b, 0], sw[b, 0], aw[b:b + 1, :steps])[0] for b in range(len(r))])
+            err += (pred - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
+            copy += (hw[:, :1] - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
+            if progress:
+                progress(min(i + 32, len(rows)), len(rows) + len(rows))
+        err /= len(rows)
+        copy /= len(rows)
+
+        # action sensitivity on one-step transitions
+        wins, total, ratios = 0, 0, []
+        pool = actions[rows].to(device)
+        for j, row in enumerate(rows):
+            pick = rng.choice(len(rows) - 1, size=min(random_actions, len(rows) - 1), replace=False)
+            pick = pick + (pick >= j)
+            cand = torch.cat([actions[row:row + 1].to(device), pool[pick]], dim=0)[:, None]   # (1 + M, 1, 7)
+            pred = wm.rollout(h[row].to(device), states[row].to(device), cand)[:, 0]
+            e = energy(pred, h[row + 1].to(device))
+            wins += int((e[0] < e[1:]).sum())
+            total += len(pick)
+            ratios.append(float(e[0] / e[1:].mean()))
+            if progress and j % 16 == 0:
+                progress(len(rows) + j, len(rows) + len(rows))
+
+    per_step = [{"step": k + 1, "error": float(err[k]), "copy_last": float(copy[k]),
+                 "ratio": float(err[k] / max(copy[k], 1e-12))} for k in range(steps)]
+    return {"checkpoint": str(checkpoint), "store": str(store), "held_out": held_out,
+            "episodes": len(episodes), "windows": int(len(rows)), "rollout": per_step,
+            "mean_ratio": float(np.mean([p["ratio"] for p in per_step])),
+            "action_sensitivity": {"fraction_recorded_lower": wins / max(total, 1), "comparisons": total,
+                                   "median_energy_ratio": float(np.median(ratios)) if ratios else float("nan")},
+            "world_model_step": meta.get("step")}

@@ -1,0 +1,108 @@
+"""Transformer parts shared by the encoder, its pretraining predictor and the world model.
+
+Attention uses 3-D rotary position embeddings as in V-JEPA 2: each head's channels are split into
+three equal even-sized parts rotated by the token's (time, row, column) position; leftover channels
+are not rotated. Positions are given per token, so masked token subsets and interleaved action /
+state tokens carry their true positions. Parameter names follow the V-JEPA 2 layout
+(`attn.qkv`, `attn.proj`, `norm1`, `mlp.fc1`, ...), so its checkpoints load by name.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def rope_dims(head_dim: int) -> int:
+    """Channels per axis (even) of the 3-D RoPE for a head of `head_dim` channels."""
+    return 2 * ((head_dim // 3) // 2)
+
+
+def rotate(x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """1-D rotary embedding of the last dim of `x` (..., N, D even) at positions `pos` (N,) or (B, N)."""
+    D = x.shape[-1]
+    omega = 1.0 / 10000 ** (torch.arange(D // 2, dtype=torch.float32, device=x.device) / (D / 2))
+    freq = pos.to(torch.float32).unsqueeze(-1) * omega            # (..., N, D/2)
+    if freq.ndim == 3:                                            # (B, N, D/2) -> broadcast over heads
+        freq = freq.unsqueeze(1)
+    cos = freq.cos().repeat_interleave(2, dim=-1).to(x.dtype)
+    sin = freq.sin().repeat_interleave(2, dim=-1).to(x.dtype)
+    y = x.unflatten(-1, (-1, 2))
+    y1, y2 = y.unbind(-1)
+    y = torch.stack((-y2, y1), dim=-1).flatten(-2)
+    return x * cos + y * sin
+
+
+def rope3d(x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """Rotate `x` (B, heads, N, hd) by token positions `pos` (N, 3) or (B, N, 3) = (t, row, col)."""
+    d = rope_dims(x.shape[-1])
+    parts = [rotate(x[..., i * d:(i + 1) * d], pos[..., i]) for i in range(3)]
+    return torch.cat(parts + [x[..., 3 * d:]], dim=-1)
+
+
+class Attention(nn.Module):
+    def __init__(self, dim: int, heads: int, qkv_bias: bool = True):
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(dim, 3 * dim, bias=qkv_bias)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, attn_mask: torch.Tensor | None = None) -> torch.Tensor:
+        B, N, C = x.shape
+        q, k, v = self.qkv(x).view(B, N, 3, self.heads, C // self.heads).permute(2, 0, 3, 1, 4)
+        q, k = rope3d(q, pos), rope3d(k, pos)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
+        return self.proj(y.transpose(1, 2).reshape(B, N, C))
+
+
+class MLP(nn.Module):
+    def __init__(self, dim: int, hidden: int):
+        super().__init__()
+        self.fc1 = nn.Linear(dim, hidden)
+        self.act = nn.GELU()
+        self.fc2 = nn.Linear(hidden, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(self.act(self.fc1(x)))
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block (LayerNorm eps 1e-6, as V-JEPA 2)."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: float = 4.0):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim, eps=1e-6)
+        self.attn = Attention(dim, heads)
+        self.norm2 = nn.LayerNorm(dim, eps=1e-6)
+        self.mlp = MLP(dim, int(dim * mlp_ratio))
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, attn_mask: torch.Tensor | None = None) -> torch.Tensor:
+        x = x + self.attn(self.norm1(x), pos, attn_mask)
+        return x + self.mlp(self.norm2(x))
+
+
+def init_weights(module: nn.Module, std: float = 0.02) -> None:
+    """Truncated-normal linear/conv weights, zero biases, unit LayerNorms; residual projections of
+    block `i` scaled by 1/sqrt(2 i) (V-JEPA's initialisation)."""
+    for m in module.modules():
+        if isinstance(m, (nn.Linear, nn.Conv2d, nn.Conv3d)):
+            nn.init.trunc_normal_(m.weight, std=std)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.LayerNorm):
+            nn.init.ones_(m.weight)
+            nn.init.zeros_(m.bias)
+    blocks = [m for m in module.modules() if isinstance(m, Block)]
+    for i, b in enumerate(blocks):
+        b.attn.proj.weight.data.div_(math.sqrt(2.0 * (i + 1)))
+        b.mlp.fc2.weight.data.div_(math.sqrt(2.0 * (i + 1)))
+
+
+def grid_positions(T: int, H: int, W: int, device=None) -> torch.Tensor:
+    """(T*H*W, 3) positions (t, row, col) of a token grid in time-major order."""
+    t, r, c = torch.meshgrid(torch.arange(T, device=device), torch.arange(H, device=device),
+                             torch.arange(W, device=device), indexing="ij")
+    return torch.stack([t, r, c], dim=-1).reshape(-1, 3)

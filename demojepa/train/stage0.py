@@ -1,0 +1,121 @@
+"""`djepa train stage0`: the action-conditioned world model `F_wm` on a target store.
+
+`E` is frozen (loaded from `--encoder`: a `djepa train encoder` run or a V-JEPA 2 file). Targets
+are the layer-normed per-frame latents `h_t = LN(E(o_t))`; with `stage0.cache_latents` every frame
+of the split is encoded once up front (no augmentation, so this is exact and much faster),
+otherwise each batch is encoded on the fly. The loss is teacher-forcing L1 plus
+`rollout_weight` x rollout L1 (`WorldModel.losses`). At the end the run directory holds
+`world_model.{safetensors,json}` and `encoder.{safetensors,json}`: everything the evaluation and the
+planner load (`load_stage0`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from demojepa.checkpoint import check_architecture, load_model, load_state_strict, save_model
+from demojepa.config import DemoJepaConfig, WorldModelConfig
+from demojepa.data import StoreFrames, WindowDataset, split_episodes
+from demojepa.encoder import VisionTransformer, encode_in_batches
+from demojepa.encoder_io import load_encoder
+from demojepa.train.encoder import encoder_meta
+from demojepa.train.loop import FitResult, default_device, fit, seed_everything
+from demojepa.world_model import WorldModel
+from pipelines.store import EpisodeStore
+
+
+def targets(encoder: VisionTransformer, rgb: torch.Tensor) -> torch.Tensor:
+    """h = LN(E(o)) per frame: (B, T, H, W, 3) uint8 -> (B, T, N, D)."""
+    with torch.no_grad():
+        z = encoder.encode_frames(rgb)
+    return F.layer_norm(z, (z.shape[-1],))
+
+
+def encode_source(encoder: VisionTransformer, source: StoreFrames, device, progress=None) -> torch.Tensor:
+    """Layer-normed latents of every row of `source`, in order, on the CPU."""
+    z = encode_in_batches(encoder.to(device), source.all_rows(source.key), device=device, progress=progress)
+    return F.layer_norm(z, (z.shape[-1],))
+
+
+class Stage0Objective:
+    def __init__(self, wm: WorldModel, encoder: VisionTransformer | None, cfg: DemoJepaConfig):
+        self.module, self.encoder, self.cfg = wm, encoder, cfg
+
+    def trainable(self):
+        return list(self.module.parameters())
+
+    def _h(self, batch):
+        return batch["h"] if "h" in batch else targets(self.encoder, batch["rgb"])
+
+    def _losses(self, h, batch):
+        c = self.cfg.stage0
+        return self.module.losses(h, batch["state"], batch["action"], c.rollout_steps, c.loss, c.smooth_l1_beta)
+
+    def loss(self, batch, g):
+        parts = self._losses(self._h(batch), batch)
+        loss = parts["tf"] + self.cfg.stage0.rollout_weight * parts.get("rollout", 0.0)
+        return loss, {k: float(v.detach()) for k, v in parts.items()}
+
+    def validate(self, batch, g):
+        h = self._h(batch)   # validation reports L1 whatever the training loss, comparable to copy-last
+        parts = self.module.losses(h, batch["state"], batch["action"], self.cfg.stage0.rollout_steps, "l1")
+        copy_last = (h[:, :-1] - h[:, 1:]).abs().mean()
+        return {**{k: float(v) for k, v in parts.items()}, "copy_last": float(copy_last)}
+
+
+def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_spec: str | Path, *,
+                 max_steps: int | None = None, device: torch.device | None = None,
+                 progress: Callable[[dict], None] | None = None,
+                 encode_progress: Callable[[int, int], None] | None = None) -> FitResult:
+    device = device or default_device()
+    seed_everything(cfg.run.seed)
+    encoder, enc_info = load_encoder(encoder_spec, cfg.encoder.img_size, cfg.encoder.heads)
+    with EpisodeStore.open(store) as s:
+        split = split_episodes(s, cfg.data.val_fraction, cfg.run.seed)
+    train = StoreFrames(store, split.train, cfg.data.key, cfg.data.in_memory or cfg.stage0.cache_latents)
+    encoder.check_frames(*train.frame_shape[:2])
+    val = (StoreFrames(store, split.val, cfg.data.key, cfg.data.in_memory or cfg.stage0.cache_latents)
+           if split.val else None)
+    enc_cfg = encoder.cfg
+    wm = WorldModel(cfg.world_model, enc_cfg)
+    wm.set_normalisation(torch.from_numpy(train.all_rows("state")), torch.from_numpy(train.all_rows("action")))
+    encoder.to(device)
+    if cfg.stage0.cache_latents:
+        ds = WindowDataset(train, cfg.stage0.frames, encode_source(encoder, train, device, encode_progress))
+        vds = WindowDataset(val, cfg.stage0.frames, encode_source(encoder, val, device)) if val else None
+    else:
+        ds = WindowDataset(train, cfg.stage0.frames)
+        vds = WindowDataset(val, cfg.stage0.frames) if val else None
+    objective = Stage0Objective(wm, encoder, cfg)
+    config = {"stage": "stage0", "store": str(store), "encoder": enc_info.get("path"),
+              "encoder_step": enc_info.get("step"), **cfg.to_dict()}
+    result = fit(objective, ds, cfg.stage0.optim, cfg.run, run_dir, config, val_dataset=vds,
+                 workers=cfg.data.workers, device=device, max_steps=max_steps, progress=progress)
+    if result.steps >= result.total_steps:
+        run_dir = Path(run_dir)
+        save_model(run_dir / "encoder", encoder.state_dict(),
+                   {**encoder_meta(cfg, enc_info.get("store", ""), int(enc_info.get("step", 0))),
+                    "encoder": enc_cfg.model_dump(mode="json"), "source": enc_info.get("source", "djepa")})
+        save_model(run_dir / "world_model", wm.state_dict(),
+                   {"kind": "world_model", "world_model": cfg.world_model.model_dump(mode="json"),
+                    "encoder": enc_cfg.model_dump(mode="json"), "stage0": cfg.stage0.model_dump(mode="json"),
+                    "config": cfg.to_dict(), "store": str(store), "split": {"train": split.train, "val": split.val},
+                    "robot": train.robot, "fps": train.fps, "data_key": cfg.data.key, "step": result.steps})
+    return result
+
+
+def load_stage0(path: str | Path, device: torch.device | None = None) -> tuple[VisionTransformer, WorldModel, dict]:
+    """Encoder and world model of a finished stage-0 run (directory, or `world_model.safetensors`)."""
+    device = device or torch.device("cpu")
+    tensors, meta = load_model(path, "world_model")
+    root = Path(path) if Path(path).is_dir() else Path(path).parent
+    encoder, enc_info = load_encoder(root / "encoder")
+    check_architecture(meta["encoder"], enc_info["encoder"], f"encoder next to {path}")
+    wm = WorldModel(WorldModelConfig(**meta["world_model"]), encoder.cfg)
+    load_state_strict(wm, tensors, f"world model {path}")
+    wm.eval().requires_grad_(False)
+    return encoder.to(device), wm.to(device), meta

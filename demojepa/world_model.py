@@ -1,0 +1,184 @@
+"""The action-conditioned latent world model `F_wm` (V-JEPA 2-AC).
+
+Per recorded frame t the predictor sees the tokens `[a_t, s_t, z_t patches]`: the action and state
+embedded by linear layers, the frozen encoder's layer-normed patch latents projected to the
+predictor width. A block-causal (frame-causal) mask lets every token of frame t attend to all
+tokens of frames <= t and none later; the output at frame t's patches predicts z_{t+1}
+(layer-normed, as the targets are). With `residual` (our addition; off in the `paper` preset, which
+follows V-JEPA 2-AC) the output is added to frame t's input latents, and the output projection
+starts at zero: training starts from the copy-last predictor and learns the change, which makes
+small CPU runs useful.
+
+Conventions (DESIGN.md): state s = [x, y, z, roll, pitch, yaw, gripper] (m, rad as extrinsic xyz
+Euler angles, closing fraction in [0, 1]); action a_t = s_{t+1} - s_t in the sense of
+`pipelines.actions` (world-frame translation, Euler angles of R_{t+1} R_t^T, gripper difference),
+one recorded frame per step. The state enters as [xyz, sin rpy, cos rpy, g] so the roll's wrap at
++-pi (a gripper pointing down) is not a jump; states and actions are standardised with statistics of
+the training set held as buffers in the model.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from demojepa.config import EncoderConfig, WorldModelConfig
+from demojepa.layers import Block, grid_positions, init_weights
+
+COND_TOKENS = 2  # action, state
+
+
+def euler_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
+    """Extrinsic xyz Euler angles (..., 3) -> rotation matrices (..., 3, 3): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy.unbind(-1)
+    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
+    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
+    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
+    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
+    return torch.stack([row0, row1, row2], -2)
+
+
+def matrix_to_euler(R: torch.Tensor) -> torch.Tensor:
+    """Inverse of `euler_to_matrix` (pitch in [-pi/2, pi/2])."""
+    pitch = torch.asin((-R[..., 2, 0]).clamp(-1.0, 1.0))
+    roll = torch.atan2(R[..., 2, 1], R[..., 2, 2])
+    yaw = torch.atan2(R[..., 1, 0], R[..., 0, 0])
+    return torch.stack([roll, pitch, yaw], -1)
+
+
+def integrate_states(s0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """States after each action: s0 (B, 7), actions (B, H, 7) -> (B, H, 7) = s_1 .. s_H
+    (`pipelines.actions.apply_action`, batched; the gripper clipped to [0, 1])."""
+    out = []
+    pos, R, g = s0[:, :3], euler_to_matrix(s0[:, 3:6]), s0[:, 6]
+    for h in range(actions.shape[1]):
+        a = actions[:, h]
+        pos = pos + a[:, :3]
+        R = euler_to_matrix(a[:, 3:6]) @ R
+        g = (g + a[:, 6]).clamp(0.0, 1.0)
+        out.append(torch.cat([pos, matrix_to_euler(R), g[:, None]], dim=-1))
+    return torch.stack(out, dim=1)
+
+
+def state_features(s: torch.Tensor) -> torch.Tensor:
+    """(..., 7) state -> (..., 10) [xyz, sin rpy, cos rpy, gripper]."""
+    return torch.cat([s[..., :3], s[..., 3:6].sin(), s[..., 3:6].cos(), s[..., 6:7]], dim=-1)
+
+
+def frame_causal_mask(T: int, tokens_per_frame: int, device=None) -> torch.Tensor:
+    """(L, L) boolean mask, True = may attend: token i of frame t_i sees token j iff t_j <= t_i."""
+    frame = torch.arange(T, device=device).repeat_interleave(tokens_per_frame)
+    return frame[None, :] <= frame[:, None]
+
+
+class WorldModel(nn.Module):
+    """`F_wm(z, s, a)`: next-frame patch latents from the frames so far."""
+
+    def __init__(self, cfg: WorldModelConfig, enc: EncoderConfig):
+        super().__init__()
+        self.cfg, self.enc_cfg = cfg, enc
+        self.grid = enc.grid
+        self.predictor_embed = nn.Linear(enc.embed_dim, cfg.dim)
+        self.action_encoder = nn.Linear(cfg.action_dim, cfg.dim)
+        self.state_encoder = nn.Linear(cfg.state_dim + 3, cfg.dim)
+        self.predictor_blocks = nn.ModuleList(Block(cfg.dim, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.depth))
+        self.predictor_norm = nn.LayerNorm(cfg.dim, eps=1e-6)
+        self.predictor_proj = nn.Linear(cfg.dim, enc.embed_dim)
+        self.register_buffer("action_mean", torch.zeros(cfg.action_dim))
+        self.register_buffer("action_std", torch.ones(cfg.action_dim))
+        self.register_buffer("state_mean", torch.zeros(cfg.state_dim + 3))
+        self.register_buffer("state_std", torch.ones(cfg.state_dim + 3))
+        init_weights(self)
+        if cfg.residual:  # start as the copy-last predictor; learn the change
+            nn.init.zeros_(self.predictor_proj.weight)
+
+    @torch.no_grad()
+    def set_normalisation(self, states: torch.Tensor, actions: torch.Tensor) -> None:
+        """Standardise with the training set's statistics (states (N, 7), actions (N, 7))."""
+        f = state_features(states.float())
+        self.state_mean.copy_(f.mean(0))
+        self.state_std.copy_(f.std(0).clamp_min(1e-3))
+        self.action_mean.copy_(actions.float().mean(0))
+        self.action_std.copy_(actions.float().std(0).clamp_min(1e-4))
+
+    def _positions(self, T: int, device) -> torch.Tensor:
+        G = self.grid
+        patches = grid_positions(T, G, G, device=device).view(T, G * G, 3)
+        t = torch.arange(T, device=device)
+        cond = torch.stack([torch.stack([t, -torch.ones_like(t), -torch.ones_like(t)], -1),
+                            torch.stack([t, -2 * torch.ones_like(t), -2 * torch.ones_like(t)], -1)], dim=1)
+        return torch.cat([cond, patches], dim=1).reshape(-1, 3)
+
+    def forward(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """z (B, T, N, D) layer-normed latents of frames 0..T-1, s (B, T, 7), a (B, T, 7)
+        -> (B, T, N, D): the prediction of frames 1..T, layer-normed."""
+        B, T, N, _ = z.shape
+        if N != self.grid ** 2:
+            raise ValueError(f"latents have {N} tokens per frame, the world model expects {self.grid ** 2}")
+        x = self.predictor_embed(z)
+        a_tok = self.action_encoder((a - self.action_mean) / self.action_std).unsqueeze(2)
+        s_tok = self.state_encoder((state_features(s) - self.state_mean) / self.state_std).unsqueeze(2)
+        x = torch.cat([a_tok, s_tok, x], dim=2).flatten(1, 2)
+        per = COND_TOKENS + N
+        pos = self._positions(T, z.device)
+        mask = frame_causal_mask(T, per, device=z.device)
+        for blk in self.predictor_blocks:
+            x = blk(x, pos, mask)
+        x = x.view(B, T, per, -1)[:, :, COND_TOKENS:]
+        x = self.predictor_proj(self.predictor_norm(x))
+        if self.cfg.residual:
+            x = z + x
+        return F.layer_norm(x, (x.shape[-1],))
+
+    def losses(self, h: torch.Tensor, s: torch.Tensor, a: torch.Tensor, rollout_steps: int,
+               kind: str = "l1", beta: float = 0.05) -> dict[str, torch.Tensor]:
+        """Teacher-forcing and rollout losses on a window. h (B, T, N, D) layer-normed target
+        latents, s, a (B, T, 7). Teacher forcing predicts frames 1..T-1 from the true frames
+        0..T-2; the rollout starts at frame 0 and feeds its own predictions for `rollout_steps` steps
+        (recorded states and actions, as V-JEPA 2-AC). `kind`: see `latent_loss`."""
+        T = h.shape[1]
+        z_tf = self(h[:, :T - 1], s[:, :T - 1], a[:, :T - 1])
+        out = {"tf": latent_loss(z_tf, h[:, 1:], kind, beta)}
+        if rollout_steps > 1:
+            seq = torch.cat([h[:, :1], z_tf[:, :1]], dim=1)
+            for n in range(1, rollout_steps):
+                nxt = self(seq, s[:, :n + 1], a[:, :n + 1])[:, -1:]
+                seq = torch.cat([seq, nxt], dim=1)
+            out["rollout"] = latent_loss(seq[:, 1:], h[:, 1:rollout_steps + 1], kind, beta)
+        return out
+
+    def rollout(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Predict H frames ahead for many action sequences at once (the planner's call).
+
+        z_t: layer-normed latents of the current frame, (N, D) shared by all sequences or (B, N, D);
+        s_t: its state (7,) or (B, 7); actions (B, H, 7). States after each action are integrated
+        from the actions. Returns (B, H, N, D): predicted latents of frames t+1 .. t+H."""
+        B, H, _ = actions.shape
+        if z_t.ndim == 2:
+            z_t = z_t.unsqueeze(0)
+        if s_t.ndim == 1:
+            s_t = s_t.unsqueeze(0)
+        z_t, s_t = z_t.expand(B, -1, -1), s_t.expand(B, -1)
+        states = torch.cat([s_t[:, None], integrate_states(s_t, actions[:, :-1])], dim=1) if H > 1 else s_t[:, None]
+        seq = z_t[:, None]
+        for h in range(H):
+            nxt = self(seq, states[:, :h + 1], actions[:, :h + 1])[:, -1:]
+            seq = torch.cat([seq, nxt], dim=1)
+        return seq[:, 1:]
+
+
+def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta: float = 0.05) -> torch.Tensor:
+    """Mean L1 (V-JEPA 2-AC) or smooth L1: quadratic below `beta`, L1 above. Most patch latents do
+    not change between frames; under plain L1 their sign-noise gradients drown the few moving
+    tokens' signal in small runs, the quadratic core silences them."""
+    if kind == "l1":
+        return (pred - target).abs().mean()
+    if kind == "smooth_l1":
+        return F.smooth_l1_loss(pred, target, beta=beta)
+    raise ValueError(f"unknown latent loss {kind!r} (l1, smooth_l1)")
+
+
+def energy(z_pred: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """L1 energy per sequence: mean |z_pred - goal| over tokens and channels; (B, N, D), (N, D) -> (B,)."""
+    return (z_pred - goal).abs().mean(dim=(-2, -1))

@@ -1,0 +1,183 @@
+"""The training stack on a real (small) Panda store: data windows, losses fall, exact resume,
+checkpoint formats, bad input, the CLI, the world-model evaluation."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from demojepa.checkpoint import CheckpointError, load_model, save_model
+from demojepa.config import load_config
+from demojepa.data import DataError, EpochBatchSampler, StoreFrames, WindowDataset, split_episodes
+from demojepa.train.encoder import train_encoder
+from demojepa.train.stage0 import load_stage0, train_stage0
+from pipelines.store import EpisodeStore
+
+SMALL = {"encoder.img_size": 64, "encoder.embed_dim": 48, "encoder.depth": 2, "encoder.heads": 4,
+         "world_model.dim": 48, "world_model.depth": 2, "world_model.heads": 4,
+         "pretrain.predictor_dim": 32, "pretrain.predictor_depth": 1,
+         "pretrain.optim.batch_size": 4, "pretrain.optim.total": 12, "pretrain.optim.warmup": 2,
+         "stage0.optim.batch_size": 8, "stage0.optim.total": 40, "stage0.optim.warmup": 4,
+         "stage0.optim.lr": 2e-3, "run.log_every": 2, "run.ckpt_every": 6, "data.val_fraction": 0.25}
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    from pipelines.camera import CameraSpec
+    from pipelines.generate import GenerateConfig, generate
+
+    path = tmp_path_factory.mktemp("wm") / "panda.zarr"
+    generate(GenerateConfig(robot="panda", tasks=["push_button", "pick_and_lift"], episodes=3,
+                            camera=CameraSpec(width=64, height=64)), str(path))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config("tiny", SMALL)
+
+
+@pytest.fixture(scope="module")
+def encoder_run(store, cfg, tmp_path_factory):
+    run = tmp_path_factory.mktemp("enc")
+    result = train_encoder(store, cfg, run)
+    return run, result
+
+
+def test_split_holds_out_whole_episodes_per_task(store):
+    with EpisodeStore.open(store) as s:
+        split = split_episodes(s, 0.25, seed=0)
+        tasks = s.meta_table()["task"]
+    assert not set(split.train) & set(split.val)
+    assert sorted(split.train + split.val) == list(range(6))
+    assert {tasks[i] for i in split.val} == {"push_button", "pick_and_lift"}      # one per task
+    assert split == split_episodes(EpisodeStore.open(store), 0.25, seed=0)
+
+
+def test_windows_never_cross_episodes(store):
+    with EpisodeStore.open(store) as s:
+        lengths = [s.episode_slice(i).stop - s.episode_slice(i).start for i in range(s.n_episodes)]
+    src = StoreFrames(store, [0, 1, 2], in_memory=False)
+    ds = WindowDataset(src, 4)
+    assert len(ds) == sum(n - 3 for n in lengths[:3])
+    last = ds[len(ds) - 1]
+    ep = src.episodes[-1]
+    with EpisodeStore.open(store) as s:
+        truth = s.episode(ep, ["rgb", "state"])
+    assert np.array_equal(last["rgb"].numpy(), truth["rgb"][-4:])
+    assert np.allclose(last["state"].numpy(), truth["state"][-4:])
+
+
+def test_sampler_shards_and_resumes_mid_epoch():
+    s = EpochBatchSampler(40, 4, seed=3)
+    full = list(s)
+    s.set_position(0, 4)
+    assert list(s) == full[4:]
+    r0, r1 = EpochBatchSampler(40, 4, 3, rank=0, world=2), EpochBatchSampler(40, 4, 3, rank=1, world=2)
+    flat = [i for b in list(r0) + list(r1) for i, _ in b]
+    assert len(flat) == len(set(flat)) == 40
+    with pytest.raises(DataError, match="fewer than one batch"):
+        EpochBatchSampler(3, 4, 0)
+
+
+def test_encoder_pretraining_lowers_the_loss_and_exports(encoder_run):
+    run, result = encoder_run
+    losses = [r["loss"] for r in result.history]
+    assert result.steps == 12 and np.mean(losses[-2:]) < losses[0]
+    tensors, meta = load_model(run, "encoder")
+    assert meta["kind"] == "encoder" and meta["encoder"]["img_size"] == 64
+    assert "blocks.0.attn.qkv.weight" in tensors
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == list(range(2, 13, 2))
+    assert (run / "tb").is_dir()
+
+
+def test_stage0_loss_falls_and_the_run_loads(store, encoder_run, tmp_path):
+    # the V-JEPA 2-AC parameterisation (no residual) starts far from the targets: the loss must fall
+    cfg = load_config("tiny", {**SMALL, "world_model.residual": False})
+    run = tmp_path / "s0"
+    result = train_stage0(store, cfg, run, encoder_run[0])
+    losses = [r["loss"] for r in result.history]
+    assert result.steps == 40
+    assert np.mean(losses[-3:]) < 0.8 * np.mean(losses[:3])
+    encoder, wm, meta = load_stage0(run)
+    assert meta["split"]["val"] and meta["robot"] == "panda"
+    with EpisodeStore.open(store) as s:
+        rgb = torch.from_numpy(s.frames("rgb", 0, 1))[None]
+        state = torch.from_numpy(s.frames("state", 0, 1)[0])
+    z = torch.nn.functional.layer_norm(encoder.encode_frames(rgb)[0, 0], (48,))
+    pred = wm.rollout(z, state, torch.zeros(5, 2, 7))
+    assert pred.shape == (5, 2, 16, 48) and torch.isfinite(pred).all()
+
+
+def test_resume_gives_the_same_next_loss(store, cfg, encoder_run, tmp_path):
+    c = load_config("tiny", {**SMALL, "stage0.optim.total": 12})
+    straight = train_stage0(store, c, tmp_path / "a", encoder_run[0])
+    first = train_stage0(store, c, tmp_path / "b", encoder_run[0], max_steps=6)      # killed after the checkpoint
+    assert first.steps == 6 and not (tmp_path / "b" / "world_model.json").exists()
+    resumed = train_stage0(store, c, tmp_path / "b", encoder_run[0])
+    assert resumed.resumed_from == 6 and resumed.steps == 12
+    a = {r["step"]: r["loss"] for r in straight.history}
+    b = {r["step"]: r["loss"] for r in resumed.history}
+    assert set(b) == {8, 10, 12}
+    for step in b:
+        assert b[step] == pytest.approx(a[step], rel=1e-5, abs=1e-7)
+    rows = [int(r["step"]) for r in csv.DictReader((tmp_path / "b" / "metrics.csv").open())]
+    assert rows == sorted(set(rows)) == [2, 4, 6, 8, 10, 12]                       # no duplicate rows
+
+
+def test_bad_input_is_named(store, cfg, encoder_run, tmp_path):
+    # a store without actions (a source store)
+    src = tmp_path / "noact.zarr"
+    with EpisodeStore.open(store) as s, EpisodeStore.create(str(src), {"robot": "sawyer", "fps": 5, "config": {}}) as d:
+        ep = s.episode(0, ["rgb", "state"])
+        meta = {k: v[0] for k, v in s.meta_table().items() if k in ("task", "variation", "seed", "success")}
+        d.append_episode(ep, meta)
+    with pytest.raises(DataError, match="no 'action'"):
+        train_stage0(str(src), cfg, tmp_path / "x", encoder_run[0])
+    # frames of another size than the encoder's
+    big = load_config("tiny", {**SMALL, "encoder.img_size": 128})
+    with pytest.raises(ValueError, match="expects 128x128"):
+        train_encoder(store, big, tmp_path / "y")
+    # a run directory of another config is not silently resumed
+    with pytest.raises(CheckpointError, match="another config"):
+        train_encoder(store, load_config("tiny", {**SMALL, "encoder.depth": 1}), encoder_run[0])
+    # a checkpoint of another kind / architecture / torn write
+    with pytest.raises(CheckpointError, match="no world_model model"):
+        load_model(encoder_run[0], "world_model")
+    with pytest.raises(CheckpointError, match="expected 'world_model'"):
+        load_model(encoder_run[0] / "encoder.safetensors", "world_model")
+    tensors, meta = load_model(encoder_run[0], "encoder")
+    save_model(tmp_path / "enc" / "encoder", tensors, {**meta, "encoder": {**meta["encoder"], "embed_dim": 96, "heads": 4}})
+    from demojepa.encoder_io import load_encoder
+    with pytest.raises(CheckpointError, match="shape mismatch"):
+        load_encoder(tmp_path / "enc")
+    (tmp_path / "enc" / "encoder.json").write_text(json.dumps({**meta, "step": 999, "format": "djepa-model"}))
+    with pytest.raises(CheckpointError, match="interrupted"):
+        load_model(tmp_path / "enc", "encoder")
+
+
+def test_cli_train_and_eval(store, encoder_run, tmp_path):
+    from cli.app import app
+
+    runner = CliRunner()
+    sets = [a for k, v in SMALL.items() for a in ("--set", f"{k}={v}")] + ["--set", "stage0.optim.total=20"]
+    res = runner.invoke(app, ["train", "stage0", "--store", store, "--encoder", str(encoder_run[0]),
+                              "--out", str(tmp_path / "s0"), "--json", *sets])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout[res.stdout.index("{"):])
+    assert summary["complete"] and summary["steps"] == 20
+    res = runner.invoke(app, ["eval", "world-model", "--checkpoint", str(tmp_path / "s0"), "--store", store,
+                              "--steps", "2", "--windows", "16", "--random-actions", "4", "--json"])
+    assert res.exit_code == 0, res.output
+    ev = json.loads(res.stdout[res.stdout.index("{"):])
+    assert ev["held_out"] == "validation split" and [r["step"] for r in ev["rollout"]] == [1, 2]
+    assert all(r["copy_last"] > 0 and r["error"] > 0 for r in ev["rollout"])
+    assert 0 <= ev["action_sensitivity"]["fraction_recorded_lower"] <= 1
+    res = runner.invoke(app, ["train", "encoder", "--store", store, "--out", str(tmp_path / "e"),
+                              "--set", "encoder.dept=3"])
+    assert res.exit_code == 2 and "encoder.dept" in res.output and "unknown field" in res.output
+    assert not (tmp_path / "e").exists()

@@ -1,0 +1,137 @@
+"""Encoder, V-JEPA masking, world model: shapes, causality, state integration, configs, V-JEPA 2 layout."""
+
+import numpy as np
+import pytest
+import torch
+
+from demojepa.config import ConfigError, load_config
+from demojepa.encoder import VisionTransformer
+from demojepa.encoder_io import load_encoder, load_vjepa2, save_vjepa2
+from demojepa.pretrain import VJEPA, tube_masks
+from demojepa.world_model import WorldModel, frame_causal_mask, integrate_states
+from pipelines.actions import actions_from_states, apply_action
+
+SMALL = {"encoder.img_size": 64, "encoder.embed_dim": 48, "encoder.depth": 2, "encoder.heads": 4,
+         "world_model.dim": 48, "world_model.depth": 2, "world_model.heads": 4,
+         "pretrain.predictor_dim": 32, "pretrain.predictor_depth": 1}
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config("tiny", SMALL)
+
+
+def test_presets_load_and_match_the_paper_table():
+    paper = load_config("paper")
+    assert (paper.encoder.img_size, paper.encoder.patch_size, paper.encoder.tubelet) == (256, 16, 2)
+    assert paper.stage0.frames == 8
+    assert (paper.world_model.depth, paper.world_model.dim, paper.world_model.heads) == (24, 1024, 16)
+    o = paper.stage0.optim
+    assert (o.lr, o.warmup, o.weight_decay, o.unit, o.total) == (4.25e-4, 15, 0.04, "epochs", 315)
+    assert load_config("tiny").name == "tiny" and load_config("base").name == "base"
+
+
+@pytest.mark.parametrize("override, field", [({"encoder.dept": 3}, "encoder.dept"),
+                                             ({"stage0.optim.lr": "fast"}, "stage0.optim.lr"),
+                                             ({"encoder.depth": 2.5}, "encoder.depth"),
+                                             ({"world_model.frame_causal": False}, "world_model")])
+def test_config_errors_name_the_field(override, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        load_config("tiny", override)
+    with pytest.raises(ConfigError, match="neither a preset"):
+        load_config("nonexistent-preset")
+
+
+def test_world_model_is_frame_causal(cfg):
+    torch.manual_seed(0)
+    wm = WorldModel(cfg.world_model, cfg.encoder)
+    for p in wm.parameters():  # the residual projection starts at zero; give it weights
+        torch.nn.init.normal_(p, std=0.05)
+    wm.eval()
+    N = cfg.encoder.grid ** 2
+    z, s, a = torch.randn(2, 4, N, 48), torch.rand(2, 4, 7), 0.01 * torch.randn(2, 4, 7)
+    out = wm(z, s, a)
+    assert out.shape == (2, 4, N, 48)
+    z2, s2, a2 = z.clone(), s.clone(), a.clone()
+    z2[:, 2:] += 3.0
+    s2[:, 2:] += 1.0
+    a2[:, 2:] += 1.0
+    out2 = wm(z2, s2, a2)
+    assert torch.allclose(out[:, :2], out2[:, :2], atol=1e-6)        # frames 0, 1 cannot see frames 2, 3
+    assert not torch.allclose(out[:, 2:], out2[:, 2:], atol=1e-3)
+    m = frame_causal_mask(3, 2)
+    assert m[0, :2].all() and not m[0, 2:].any() and m[5].all()
+
+
+def test_rollout_is_batched_and_integrates_states(cfg):
+    torch.manual_seed(0)
+    wm = WorldModel(cfg.world_model, cfg.encoder).eval()
+    for p in wm.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    N = cfg.encoder.grid ** 2
+    z0, s0 = torch.randn(N, 48), torch.tensor([0.5, 0.0, 1.0, 3.1, 0.1, -0.2, 0.0])
+    acts = 0.02 * torch.randn(5, 3, 7)
+    batched = wm.rollout(z0, s0, acts)
+    assert batched.shape == (5, 3, N, 48)
+    for b in range(5):
+        assert torch.allclose(batched[b], wm.rollout(z0, s0, acts[b:b + 1])[0], atol=1e-5)
+    # the states the rollout integrates are the ones pipelines.actions defines
+    states = np.stack([s0.numpy().astype(np.float64)] * 4)
+    for k in range(3):
+        states[k + 1] = apply_action(states[k], acts[0, k].double().numpy())
+    got = integrate_states(s0[None].double(), acts[:1].double())[0].numpy()
+    assert np.allclose(got[:, :6], states[1:, :6], atol=1e-9)
+    assert np.allclose(actions_from_states(states)[:3, :3], acts[0, :, :3].numpy(), atol=1e-6)
+
+
+def test_tube_masks_cover_all_frames_and_leave_context(cfg):
+    g = torch.Generator().manual_seed(0)
+    ctx, tgt = tube_masks(3, 2, 4, cfg.pretrain, g)
+    assert ctx.shape[0] == tgt.shape[0] == 3 and ctx.shape[1] > 0 and tgt.shape[1] > 0
+    for c, t in zip(ctx, tgt):
+        assert not set(c.tolist()) & set(t.tolist())
+    # tube masking: a masked spatial position is masked in every time step (untruncated sample)
+    ctx1, tgt1 = tube_masks(1, 2, 4, cfg.pretrain, g)
+    spatial = {i % 16 for i in tgt1[0].tolist()}
+    assert {i % 16 for i in tgt1[0].tolist() if i >= 16} == spatial
+
+
+def test_vjepa_loss_trains_context_encoder_not_target(cfg):
+    torch.manual_seed(0)
+    model = VJEPA(cfg.encoder, cfg.pretrain)
+    rgb = torch.randint(0, 255, (2, 4, 64, 64, 3), dtype=torch.uint8)
+    loss, _ = model.loss({"rgb": rgb}, torch.Generator().manual_seed(0))
+    loss.backward()
+    assert all(p.grad is None for p in model.target_encoder.parameters())
+    assert model.encoder.blocks[0].attn.qkv.weight.grad.abs().sum() > 0
+    before = model.target_encoder.norm.weight.clone()
+    with torch.no_grad():
+        model.encoder.norm.weight.add_(1.0)
+    model.update_target(0.0)
+    assert torch.allclose(model.target_encoder.norm.weight, before + (1 - cfg.pretrain.ema[0]), atol=1e-6)
+
+
+def test_vjepa2_layout_round_trips(cfg, tmp_path):
+    torch.manual_seed(0)
+    enc = VisionTransformer(cfg.encoder).eval()
+    path = tmp_path / "vitt.pt"
+    save_vjepa2(enc, path)
+    raw = torch.load(path, weights_only=True)
+    assert {"encoder", "target_encoder"} <= set(raw)
+    assert all(k.startswith("module.backbone.") for k in raw["encoder"])
+    loaded = load_vjepa2(path, img_size=64, heads=4)
+    assert loaded.cfg == enc.cfg
+    x = torch.randint(0, 255, (1, 2, 64, 64, 3), dtype=torch.uint8)
+    assert torch.equal(enc.encode_frames(x), loaded.encode_frames(x))
+    # through the generic loader too, and a clear error for a non-ViT file
+    loaded2, info = load_encoder(path, img_size=64, heads=4)
+    assert info["source"] == "vjepa2" and torch.equal(loaded2.encode_frames(x), enc.encode_frames(x))
+    torch.save({"encoder": {"module.foo": torch.zeros(1)}}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="patch_embed"):
+        load_vjepa2(tmp_path / "bad.pt", img_size=64)
+
+
+def test_encoder_refuses_frames_of_another_size(cfg):
+    enc = VisionTransformer(cfg.encoder)
+    with pytest.raises(ValueError, match="expects 64x64"):
+        enc.encode_frames(torch.zeros(1, 1, 128, 128, 3, dtype=torch.uint8))
