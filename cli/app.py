@@ -543,7 +543,14 @@ def _model_config(config: str, overrides: list[str]):
         fail(str(e))
 
 
+def _rank() -> int:
+    """torchrun's process rank (0 without torchrun); only rank 0 prints."""
+    return int(os.environ.get("RANK", "0"))
+
+
 def _fit_progress(bar, label: str):
+    if _rank() != 0:
+        return None
     job = bar.add_task(label, total=None)
 
     def on_row(row):
@@ -588,6 +595,8 @@ def train_encoder_cmd(
         fail(str(e))
     summary = _fit_summary(result, {"stage": "encoder", "store": str(store), "config": cfg.name,
                                     "encoder": str(out_dir / "encoder.safetensors")})
+    if _rank() != 0:
+        return
     if as_json:
         return emit_json(summary)
     err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
@@ -618,11 +627,14 @@ def train_stage0_cmd(
             enc_job = bar.add_task("encode frames", total=None)
             result = train_stage0(str(store), cfg, out_dir, str(encoder), max_steps=max_steps,
                                   progress=_fit_progress(bar, "train"),
-                                  encode_progress=lambda d, n: bar.update(enc_job, completed=d, total=n))
+                                  encode_progress=lambda d, n: bar.update(enc_job, completed=d, total=n)
+                                  if _rank() == 0 else None)
     except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
         fail(str(e))
     summary = _fit_summary(result, {"stage": "stage0", "store": str(store), "config": cfg.name,
                                     "encoder": str(encoder), "world_model": str(out_dir / "world_model.safetensors")})
+    if _rank() != 0:
+        return
     if as_json:
         return emit_json(summary)
     err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
@@ -745,7 +757,8 @@ def _progress(label: str):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     return Progress(TextColumn(f"[bold]{label}[/]"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.description}"), TimeElapsedColumn(), console=err, transient=False)
+                    TextColumn("{task.description}"), TimeElapsedColumn(), console=err, transient=False,
+                    disable=_rank() != 0)
 
 
 def _check_writable(path: Path) -> None:

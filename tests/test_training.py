@@ -92,6 +92,7 @@ def test_encoder_pretraining_lowers_the_loss_and_exports(encoder_run):
     assert "blocks.0.attn.qkv.weight" in tensors
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     assert [int(r["step"]) for r in rows] == list(range(2, 13, 2))
+    assert rows[2]["val_loss"] and not rows[1]["val_loss"]                 # validation at each checkpoint
     assert (run / "tb").is_dir()
 
 
@@ -181,3 +182,26 @@ def test_cli_train_and_eval(store, encoder_run, tmp_path):
                               "--set", "encoder.dept=3"])
     assert res.exit_code == 2 and "encoder.dept" in res.output and "unknown field" in res.output
     assert not (tmp_path / "e").exists()
+
+
+def test_torchrun_two_processes_train_data_parallel(store, encoder_run, tmp_path):
+    """`torchrun --nproc-per-node 2` on the CPU (gloo): both ranks train, rank 0 writes the run."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sets = [a for k, v in {**SMALL, "stage0.optim.total": 4, "stage0.optim.warmup": 1, "stage0.optim.batch_size": 4}.items()
+            for a in ("--set", f"{k}={v}")]
+    torchrun = Path(sys.executable).with_name("torchrun")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    res = subprocess.run([str(torchrun), "--standalone", "--nproc-per-node", "2", "-m", "cli.app", "train", "stage0",
+                          "--store", store, "--encoder", str(encoder_run[0]), "--out", str(tmp_path / "ddp"),
+                          "--json", *sets], capture_output=True, text=True, env=env, timeout=300,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert res.returncode == 0, res.stderr[-3000:]
+    _, meta = load_model(tmp_path / "ddp", "world_model")
+    assert meta["step"] == 4
+    rows = list(csv.DictReader((tmp_path / "ddp" / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == [2, 4]
+    assert float(rows[-1]["samples_per_s"]) > 0

@@ -13,6 +13,7 @@ world_model: {dim: 384, depth: 12, heads: 6, mlp_ratio: 4.0, frame_causal: true}
 stage0:
   frames: 8
   rollout_steps: 2
+  loss: smooth_l1
   cache_latents: true
   optim: {batch_size: 32, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 100, warmup: 5}
 data: {key: rgb, val_fraction: 0.1, workers: 4, in_memory: true}

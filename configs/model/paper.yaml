@@ -16,6 +16,7 @@ world_model: {dim: 1024, depth: 24, heads: 16, mlp_ratio: 4.0, frame_causal: tru
 stage0:
   frames: 8
   rollout_steps: 2
+  loss: l1
   cache_latents: false
   optim: {batch_size: 24, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 315, warmup: 15}
 data: {key: rgb, val_fraction: 0.1, workers: 8, in_memory: false}

@@ -8,12 +8,13 @@ pretrain:
   predictor_depth: 2
   predictor_heads: 4
   mask_blocks: 4
-  optim: {batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 300, warmup: 20}
+  optim: {batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 500, warmup: 20}
 world_model: {dim: 128, depth: 4, heads: 4, mlp_ratio: 4.0, frame_causal: true}
 stage0:
   frames: 4
   rollout_steps: 2
+  loss: smooth_l1         # quadratic below 0.05: most tokens do not move, see demojepa/world_model.py
   cache_latents: true
-  optim: {batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 400, warmup: 20}
+  optim: {batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 800, warmup: 20}
 data: {key: rgb, val_fraction: 0.15, workers: 0, in_memory: true}
-run: {seed: 0, log_every: 10, ckpt_every: 100, keep_checkpoints: 2}
+run: {seed: 0, log_every: 10, ckpt_every: 200, keep_checkpoints: 2}

@@ -73,7 +73,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             err += (pred - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
             copy += (hw[:, :1] - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
             if progress:
-                progress(min(i + 32, len(rows)), len(rows) + len(rows))
+                progress(min(i + 32, len(rows)), 2 * len(rows))
         err /= len(rows)
         copy /= len(rows)
 
@@ -90,8 +90,10 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             total += len(pick)
             ratios.append(float(e[0] / e[1:].mean()))
             if progress and j % 16 == 0:
-                progress(len(rows) + j, len(rows) + len(rows))
+                progress(len(rows) + j, 2 * len(rows))
 
+    if progress:
+        progress(2 * len(rows), 2 * len(rows))
     per_step = [{"step": k + 1, "error": float(err[k]), "copy_last": float(copy[k]),
                  "ratio": float(err[k] / max(copy[k], 1e-12))} for k in range(steps)]
     return {"checkpoint": str(checkpoint), "store": str(store), "held_out": held_out,

@@ -15,7 +15,7 @@ from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig
 from demojepa.data import ClipDataset, StoreFrames, split_episodes
 from demojepa.pretrain import VJEPA
-from demojepa.train.loop import FitResult, fit, seed_everything
+from demojepa.train.loop import FitResult, is_main_process, fit, seed_everything
 from pipelines.store import EpisodeStore
 
 
@@ -57,7 +57,7 @@ def train_encoder(store: str, cfg: DemoJepaConfig, run_dir: str | Path, *, max_s
     config = {"stage": "encoder", "store": str(store), **cfg.to_dict()}
     result = fit(objective, ds, cfg.pretrain.optim, cfg.run, run_dir, config, val_dataset=vds,
                  workers=cfg.data.workers, device=device, max_steps=max_steps, progress=progress)
-    if result.steps >= result.total_steps:
+    if result.steps >= result.total_steps and is_main_process():
         save_model(Path(run_dir) / "encoder", objective.module.target_encoder.state_dict(),
                    encoder_meta(cfg, store, result.steps))
     return result

@@ -102,6 +102,11 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def is_main_process() -> bool:
+    """Rank 0 (or no process group): the process that writes exports."""
+    return not dist.is_initialized() or dist.get_rank() == 0
+
+
 def default_device() -> torch.device:
     if torch.cuda.is_available():
         return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
@@ -154,9 +159,20 @@ class _Logs:
             return
         if self.fields is None:
             self.fields = list(row)
+        new_fields = [k for k in row if k not in self.fields]
+        if new_fields and self.path.exists():      # e.g. the first validation row: widen the header
+            with self.path.open() as f:
+                old = list(csv.DictReader(f))
+            self.fields += new_fields
+            with self.path.open("w", newline="") as f:
+                w = csv.DictWriter(f, self.fields)
+                w.writeheader()
+                w.writerows(old)
+        elif new_fields:
+            self.fields += new_fields
         new = not self.path.exists()
         with self.path.open("a", newline="") as f:
-            w = csv.DictWriter(f, self.fields, extrasaction="ignore")
+            w = csv.DictWriter(f, self.fields)
             if new:
                 w.writeheader()
             w.writerow(row)

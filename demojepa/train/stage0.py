@@ -23,7 +23,7 @@ from demojepa.data import StoreFrames, WindowDataset, split_episodes
 from demojepa.encoder import VisionTransformer, encode_in_batches
 from demojepa.encoder_io import load_encoder
 from demojepa.train.encoder import encoder_meta
-from demojepa.train.loop import FitResult, default_device, fit, seed_everything
+from demojepa.train.loop import FitResult, is_main_process, default_device, fit, seed_everything
 from demojepa.world_model import WorldModel
 from pipelines.store import EpisodeStore
 
@@ -95,7 +95,7 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
               "encoder_step": enc_info.get("step"), **cfg.to_dict()}
     result = fit(objective, ds, cfg.stage0.optim, cfg.run, run_dir, config, val_dataset=vds,
                  workers=cfg.data.workers, device=device, max_steps=max_steps, progress=progress)
-    if result.steps >= result.total_steps:
+    if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
         save_model(run_dir / "encoder", encoder.state_dict(),
                    {**encoder_meta(cfg, enc_info.get("store", ""), int(enc_info.get("step", 0))),
