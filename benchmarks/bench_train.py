@@ -8,7 +8,8 @@ Times, on the given store (or a freshly generated 3-task Panda store when --stor
 - stage-0 world-model training samples/s (cached latents) and the loader alone; encoding throughput
   (frames/s through the frozen encoder, the cost that caching pays once);
 - planner rollouts: action sequences evaluated per second at horizon 1 and 3 for a batch of
-  `--sequences` sequences (`WorldModel.rollout`), and horizon-3 cost relative to horizon 1.
+  `--sequences` sequences (`WorldModel.rollout`, key/value-cached), horizon-3 cost relative to
+  horizon 1, and the speed-up over re-running the frame-causal forward on the growing sequence.
 Prints one JSON object. Models are freshly initialised (throughput does not depend on the weights).
 """
 
@@ -31,7 +32,7 @@ from demojepa.encoder import VisionTransformer  # noqa: E402
 from demojepa.train.encoder import EncoderObjective  # noqa: E402
 from demojepa.train.loop import make_optimizer  # noqa: E402
 from demojepa.train.stage0 import Stage0Objective, encode_source  # noqa: E402
-from demojepa.world_model import WorldModel  # noqa: E402
+from demojepa.world_model import WorldModel, integrate_states  # noqa: E402
 from pipelines.store import EpisodeStore  # noqa: E402
 
 
@@ -119,17 +120,30 @@ def main() -> None:
     # planner rollouts
     wm.eval()
     z0, s0 = h[0], torch.from_numpy(src.all_rows("state")[0]).float()
-    rates = {}
+    def recompute(acts):  # baseline: the frame-causal forward re-run on the growing sequence, no cache
+        B, H, _ = acts.shape
+        states = torch.cat([s0.expand(B, 1, 7), integrate_states(s0.expand(B, 7), acts[:, :-1])], dim=1)
+        seq = z0.expand(B, 1, -1, -1)
+        for k in range(H):
+            seq = torch.cat([seq, wm(seq, states[:, :k + 1], acts[:, :k + 1])[:, -1:]], dim=1)
+        return seq[:, 1:]
+
+    def rate(fn, acts, reps=3):
+        fn(acts)
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn(acts)
+        return reps * len(acts) / (time.perf_counter() - t0)
+
+    rates, base = {}, {}
     with torch.inference_mode():
         for H in (1, 3):
             acts = 0.01 * torch.randn(args.sequences, H, 7)
-            wm.rollout(z0, s0, acts)
-            t0, reps = time.perf_counter(), 3
-            for _ in range(reps):
-                wm.rollout(z0, s0, acts)
-            rates[H] = reps * args.sequences / (time.perf_counter() - t0)
+            rates[H] = rate(lambda a: wm.rollout(z0, s0, a), acts)
+            base[H] = rate(recompute, acts)
     out["rollout"] = {"sequences": args.sequences, "h1_sequences_per_s": rates[1], "h3_sequences_per_s": rates[3],
-                      "h3_cost_over_h1": rates[1] / rates[3]}
+                      "h3_cost_over_h1": rates[1] / rates[3],
+                      "h3_recompute_sequences_per_s": base[3], "h3_cache_speedup": rates[3] / base[3]}
     print(json.dumps(out, indent=2))
 
 

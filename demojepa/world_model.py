@@ -58,7 +58,7 @@ def integrate_states(s0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         R = euler_to_matrix(a[:, 3:6]) @ R
         g = (g + a[:, 6]).clamp(0.0, 1.0)
         out.append(torch.cat([pos, matrix_to_euler(R), g[:, None]], dim=-1))
-    return torch.stack(out, dim=1)
+    return torch.stack(out, dim=1) if out else s0.new_zeros(s0.shape[0], 0, s0.shape[1])
 
 
 def state_features(s: torch.Tensor) -> torch.Tensor:
@@ -102,34 +102,55 @@ class WorldModel(nn.Module):
         self.action_mean.copy_(actions.float().mean(0))
         self.action_std.copy_(actions.float().std(0).clamp_min(1e-4))
 
-    def _positions(self, T: int, device) -> torch.Tensor:
+    def _positions(self, T: int, device, t0: int = 0) -> torch.Tensor:
+        """(T * (2 + N), 3) positions of frames t0..t0+T-1: action at (t, -1, -1), state at
+        (t, -2, -2), patches at (t, row, col)."""
         G = self.grid
         patches = grid_positions(T, G, G, device=device).view(T, G * G, 3)
-        t = torch.arange(T, device=device)
+        patches[..., 0] += t0
+        t = torch.arange(t0, t0 + T, device=device)
         cond = torch.stack([torch.stack([t, -torch.ones_like(t), -torch.ones_like(t)], -1),
                             torch.stack([t, -2 * torch.ones_like(t), -2 * torch.ones_like(t)], -1)], dim=1)
         return torch.cat([cond, patches], dim=1).reshape(-1, 3)
+
+    def _tokens(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """(B, T, 2 + N, dim): per frame the embedded [action, state, patch latents]."""
+        N = z.shape[2]
+        if N != self.grid ** 2:
+            raise ValueError(f"latents have {N} tokens per frame, the world model expects {self.grid ** 2}")
+        a_tok = self.action_encoder((a - self.action_mean) / self.action_std).unsqueeze(2)
+        s_tok = self.state_encoder((state_features(s) - self.state_mean) / self.state_std).unsqueeze(2)
+        return torch.cat([a_tok, s_tok, self.predictor_embed(z)], dim=2)
+
+    def _readout(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Patch outputs (B, T, N, dim) -> layer-normed next-frame latents (B, T, N, D)."""
+        x = self.predictor_proj(self.predictor_norm(x))
+        if self.cfg.residual:
+            x = z + x
+        return F.layer_norm(x, (x.shape[-1],))
 
     def forward(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """z (B, T, N, D) layer-normed latents of frames 0..T-1, s (B, T, 7), a (B, T, 7)
         -> (B, T, N, D): the prediction of frames 1..T, layer-normed."""
         B, T, N, _ = z.shape
-        if N != self.grid ** 2:
-            raise ValueError(f"latents have {N} tokens per frame, the world model expects {self.grid ** 2}")
-        x = self.predictor_embed(z)
-        a_tok = self.action_encoder((a - self.action_mean) / self.action_std).unsqueeze(2)
-        s_tok = self.state_encoder((state_features(s) - self.state_mean) / self.state_std).unsqueeze(2)
-        x = torch.cat([a_tok, s_tok, x], dim=2).flatten(1, 2)
+        x = self._tokens(z, s, a).flatten(1, 2)
         per = COND_TOKENS + N
         pos = self._positions(T, z.device)
         mask = frame_causal_mask(T, per, device=z.device)
         for blk in self.predictor_blocks:
             x = blk(x, pos, mask)
-        x = x.view(B, T, per, -1)[:, :, COND_TOKENS:]
-        x = self.predictor_proj(self.predictor_norm(x))
-        if self.cfg.residual:
-            x = z + x
-        return F.layer_norm(x, (x.shape[-1],))
+        return self._readout(x.view(B, T, per, -1)[:, :, COND_TOKENS:], z)
+
+    def step(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor, t: int, caches: list[dict]) -> torch.Tensor:
+        """One frame of incremental prediction: frame t's latents z (B, N, D), state and action (B, 7)
+        -> prediction of frame t+1 (B, N, D). `caches` (one dict per block, empty at t = 0) hold the
+        keys and values of frames < t; frame-causality makes this equal to `forward` on the whole
+        sequence, at the cost of one frame's tokens per step."""
+        x = self._tokens(z[:, None], s[:, None], a[:, None])[:, 0]
+        pos = self._positions(1, z.device, t0=t)
+        for blk, cache in zip(self.predictor_blocks, caches):
+            x = blk(x, pos, None, cache)
+        return self._readout(x[:, None, COND_TOKENS:], z[:, None])[:, 0]
 
     def losses(self, h: torch.Tensor, s: torch.Tensor, a: torch.Tensor, rollout_steps: int,
                kind: str = "l1", beta: float = 0.05) -> dict[str, torch.Tensor]:
@@ -153,19 +174,21 @@ class WorldModel(nn.Module):
 
         z_t: layer-normed latents of the current frame, (N, D) shared by all sequences or (B, N, D);
         s_t: its state (7,) or (B, 7); actions (B, H, 7). States after each action are integrated
-        from the actions. Returns (B, H, N, D): predicted latents of frames t+1 .. t+H."""
+        from the actions. Returns (B, H, N, D): predicted latents of frames t+1 .. t+H. Incremental
+        (`step` with key/value caches): horizon H costs H frames of tokens, not H (H + 1) / 2."""
         B, H, _ = actions.shape
         if z_t.ndim == 2:
             z_t = z_t.unsqueeze(0)
         if s_t.ndim == 1:
             s_t = s_t.unsqueeze(0)
         z_t, s_t = z_t.expand(B, -1, -1), s_t.expand(B, -1)
-        states = torch.cat([s_t[:, None], integrate_states(s_t, actions[:, :-1])], dim=1) if H > 1 else s_t[:, None]
-        seq = z_t[:, None]
+        states = torch.cat([s_t[:, None], integrate_states(s_t, actions[:, :-1])], dim=1)
+        caches: list[dict] = [{} for _ in self.predictor_blocks]
+        z, out = z_t, []
         for h in range(H):
-            nxt = self(seq, states[:, :h + 1], actions[:, :h + 1])[:, -1:]
-            seq = torch.cat([seq, nxt], dim=1)
-        return seq[:, 1:]
+            z = self.step(z, states[:, h], actions[:, h], h, caches)
+            out.append(z)
+        return torch.stack(out, dim=1)
 
 
 def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta: float = 0.05) -> torch.Tensor:

@@ -73,6 +73,12 @@ def test_rollout_is_batched_and_integrates_states(cfg):
     acts = 0.02 * torch.randn(5, 3, 7)
     batched = wm.rollout(z0, s0, acts)
     assert batched.shape == (5, 3, N, 48)
+    # the cached incremental rollout equals re-running the frame-causal forward on the growing sequence
+    states = torch.cat([s0.expand(5, 1, 7), integrate_states(s0.expand(5, 7), acts[:, :2])], dim=1)
+    seq = z0.expand(5, 1, N, 48)
+    for h in range(3):
+        seq = torch.cat([seq, wm(seq, states[:, :h + 1], acts[:, :h + 1])[:, -1:]], dim=1)
+    assert torch.allclose(batched, seq[:, 1:], atol=1e-5)
     for b in range(5):
         assert torch.allclose(batched[b], wm.rollout(z0, s0, acts[b:b + 1])[0], atol=1e-5)
     # the states the rollout integrates are the ones pipelines.actions defines
