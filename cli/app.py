@@ -560,6 +560,26 @@ def _fit_progress(bar, label: str):
     return on_row
 
 
+def _train(label: str, run, extra: dict, as_json: bool) -> None:
+    """Run a training job `run(progress_bar) -> FitResult` with clear errors; rank 0 reports."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.data import DataError
+    from pipelines.store import StoreError
+
+    try:
+        with _progress(label) as bar:
+            result = run(bar)
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    if _rank() != 0:
+        return
+    summary = _fit_summary(result, extra)
+    if as_json:
+        return emit_json(summary)
+    err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
+              f"{result.samples_per_s:.1f} samples/s; run in {result.run_dir}")
+
+
 def _fit_summary(result, extra: dict) -> dict:
     return {**extra, "run_dir": result.run_dir, "steps": result.steps, "total_steps": result.total_steps,
             "resumed_from": result.resumed_from, "final_loss": result.loss,
@@ -582,25 +602,13 @@ def train_encoder_cmd(
 ):
     """Self-supervised V-JEPA pretraining of the encoder E: masked spatio-temporal blocks, a predictor
     regressing an EMA target encoder's features, L1. Writes OUT/encoder.safetensors (+ .json)."""
-    from demojepa.checkpoint import CheckpointError
-    from demojepa.data import DataError
     from demojepa.train.encoder import train_encoder
-    from pipelines.store import StoreError
 
     cfg = _model_config(config, overrides)
-    try:
-        with _progress("encoder") as bar:
-            result = train_encoder(str(store), cfg, out_dir, max_steps=max_steps, progress=_fit_progress(bar, "train"))
-    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
-        fail(str(e))
-    summary = _fit_summary(result, {"stage": "encoder", "store": str(store), "config": cfg.name,
-                                    "encoder": str(out_dir / "encoder.safetensors")})
-    if _rank() != 0:
-        return
-    if as_json:
-        return emit_json(summary)
-    err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
-              f"{result.samples_per_s:.1f} samples/s; encoder in {out_dir}")
+    _train("encoder", lambda bar: train_encoder(str(store), cfg, out_dir, max_steps=max_steps,
+                                                progress=_fit_progress(bar, "train")),
+           {"stage": "encoder", "store": str(store), "config": cfg.name,
+            "encoder": str(out_dir / "encoder.safetensors")}, as_json)
 
 
 @train_app.command("stage0")
@@ -616,29 +624,18 @@ def train_stage0_cmd(
 ):
     """Stage 0: the action-conditioned world model F_wm (V-JEPA 2-AC) on the frozen encoder's latents;
     teacher-forcing + rollout L1. Writes OUT/world_model.safetensors and OUT/encoder.safetensors."""
-    from demojepa.checkpoint import CheckpointError
-    from demojepa.data import DataError
     from demojepa.train.stage0 import train_stage0
-    from pipelines.store import StoreError
 
     cfg = _model_config(config, overrides)
-    try:
-        with _progress("stage 0") as bar:
-            enc_job = bar.add_task("encode frames", total=None)
-            result = train_stage0(str(store), cfg, out_dir, str(encoder), max_steps=max_steps,
-                                  progress=_fit_progress(bar, "train"),
-                                  encode_progress=lambda d, n: bar.update(enc_job, completed=d, total=n)
-                                  if _rank() == 0 else None)
-    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
-        fail(str(e))
-    summary = _fit_summary(result, {"stage": "stage0", "store": str(store), "config": cfg.name,
-                                    "encoder": str(encoder), "world_model": str(out_dir / "world_model.safetensors")})
-    if _rank() != 0:
-        return
-    if as_json:
-        return emit_json(summary)
-    err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
-              f"{result.samples_per_s:.1f} samples/s; world model in {out_dir}")
+
+    def run(bar):
+        enc_job = bar.add_task("encode frames", total=None)
+        return train_stage0(str(store), cfg, out_dir, str(encoder), max_steps=max_steps,
+                            progress=_fit_progress(bar, "train"),
+                            encode_progress=lambda d, n: bar.update(enc_job, completed=d, total=n))
+
+    _train("stage 0", run, {"stage": "stage0", "store": str(store), "config": cfg.name, "encoder": str(encoder),
+                            "world_model": str(out_dir / "world_model.safetensors")}, as_json)
 
 
 @eval_app.command("world-model")
@@ -736,20 +733,23 @@ def quickstart(
 
 
 def _quickstart_training(out_dir: Path, store: str) -> dict:
-    """Encoder, stage 0 and the world-model evaluation with the `tiny` preset."""
+    """Encoder, stage 0 and the world-model evaluation: the `tiny` preset, shortened to 300 steps each
+    (a smoke run of the training path on six episodes; README "Measured" has the real recipe)."""
     from demojepa.config import load_config
     from demojepa.evaluate.world_model import eval_world_model
     from demojepa.train.encoder import train_encoder
     from demojepa.train.stage0 import train_stage0
 
-    cfg = load_config("tiny")
+    cfg = load_config("tiny", {"pretrain.optim.total": 300, "stage0.optim.total": 300})
     enc_dir, s0_dir = out_dir / "encoder", out_dir / "stage0"
     with _progress("quickstart") as bar:
         enc = train_encoder(store, cfg, enc_dir, progress=_fit_progress(bar, "encoder"))
         s0 = train_stage0(store, cfg, s0_dir, str(enc_dir), progress=_fit_progress(bar, "world model"))
     evaluation = eval_world_model(str(s0_dir), store)
     return {"encoder": _fit_summary(enc, {"stage": "encoder"}), "stage0": _fit_summary(s0, {"stage": "stage0"}),
-            "eval_world_model": evaluation}
+            "eval_world_model": evaluation,
+            "note": "a smoke run: six episodes are too few for a world model that beats copy-last "
+                    "(ratio < 1); see the README's stage-0 recipe for one that does"}
 
 
 # ---------------------------------------------------------------------- helpers
