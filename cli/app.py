@@ -614,8 +614,9 @@ def train_encoder_cmd(
 @train_app.command("stage0")
 def train_stage0_cmd(
     store: Path = typer.Option(..., "--store", help="Target store (frames, states, actions)."),
-    encoder: Path = typer.Option(..., "--encoder", help="A `djepa train encoder` run directory, its "
-                                 "encoder.safetensors, or a V-JEPA 2 checkpoint file (.pt/.pth)."),
+    encoder: Optional[Path] = typer.Option(None, "--encoder", help="A `djepa train encoder` run directory, its "
+                                           "encoder.safetensors, or a V-JEPA 2 checkpoint file (.pt/.pth). "
+                                           "Default: pretrain one first, in OUT/encoder_pretrain."),
     out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
     config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
     overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
@@ -624,17 +625,23 @@ def train_stage0_cmd(
 ):
     """Stage 0: the action-conditioned world model F_wm (V-JEPA 2-AC) on the frozen encoder's latents;
     teacher-forcing + rollout L1. Writes OUT/world_model.safetensors and OUT/encoder.safetensors."""
+    from demojepa.train.encoder import train_encoder
     from demojepa.train.stage0 import train_stage0
 
     cfg = _model_config(config, overrides)
 
     def run(bar):
+        enc = encoder
+        if enc is None:
+            enc = out_dir / "encoder_pretrain"
+            train_encoder(str(store), cfg, enc, progress=_fit_progress(bar, "encoder"))
         enc_job = bar.add_task("encode frames", total=None)
-        return train_stage0(str(store), cfg, out_dir, str(encoder), max_steps=max_steps,
+        return train_stage0(str(store), cfg, out_dir, str(enc), max_steps=max_steps,
                             progress=_fit_progress(bar, "train"),
                             encode_progress=lambda d, n: bar.update(enc_job, completed=d, total=n))
 
-    _train("stage 0", run, {"stage": "stage0", "store": str(store), "config": cfg.name, "encoder": str(encoder),
+    _train("stage 0", run, {"stage": "stage0", "store": str(store), "config": cfg.name,
+                            "encoder": str(encoder or out_dir / "encoder_pretrain"),
                             "world_model": str(out_dir / "world_model.safetensors")}, as_json)
 
 

@@ -161,16 +161,17 @@ def test_bad_input_is_named(store, cfg, encoder_run, tmp_path):
         load_model(tmp_path / "enc", "encoder")
 
 
-def test_cli_train_and_eval(store, encoder_run, tmp_path):
+def test_cli_train_and_eval(store, tmp_path):
     from cli.app import app
 
     runner = CliRunner()
     sets = [a for k, v in SMALL.items() for a in ("--set", f"{k}={v}")] + ["--set", "stage0.optim.total=20"]
-    res = runner.invoke(app, ["train", "stage0", "--store", store, "--encoder", str(encoder_run[0]),
-                              "--out", str(tmp_path / "s0"), "--json", *sets])
+    # without --encoder, stage 0 pretrains one first (OUT/encoder_pretrain)
+    res = runner.invoke(app, ["train", "stage0", "--store", store, "--out", str(tmp_path / "s0"), "--json", *sets])
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout[res.stdout.index("{"):])
     assert summary["complete"] and summary["steps"] == 20
+    assert load_model(tmp_path / "s0" / "encoder_pretrain", "encoder")[1]["step"] == 12
     res = runner.invoke(app, ["eval", "world-model", "--checkpoint", str(tmp_path / "s0"), "--store", store,
                               "--steps", "2", "--windows", "16", "--random-actions", "4", "--json"])
     assert res.exit_code == 0, res.output
@@ -205,3 +206,18 @@ def test_torchrun_two_processes_train_data_parallel(store, encoder_run, tmp_path
     rows = list(csv.DictReader((tmp_path / "ddp" / "metrics.csv").open()))
     assert [int(r["step"]) for r in rows] == [2, 4]
     assert float(rows[-1]["samples_per_s"]) > 0
+
+
+def test_worker_processes_read_the_store_lazily_and_load_the_same_batches(store):
+    from torch.utils.data import DataLoader
+
+    src = StoreFrames(store, [0, 2, 4], in_memory=False)
+    ds = WindowDataset(src, 3)
+    batches = {}
+    for workers in (2, 0):
+        loader = DataLoader(ds, batch_sampler=EpochBatchSampler(len(ds), 4, seed=1), num_workers=workers)
+        batches[workers] = [b for _, b in zip(range(5), loader)]
+        if workers:
+            assert src._store is None              # the parent opened no reader; each worker its own
+    for a, b in zip(batches[0], batches[2]):
+        assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["action"], b["action"])
