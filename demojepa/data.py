@@ -78,7 +78,7 @@ class StoreFrames:
                              if self.segments else np.zeros((0,)) for k in self.keys}
         self.episodes = list(episodes)
         offsets = np.cumsum([0] + [n for _, n in self.segments])
-        self._local = offsets            # row of each episode in the in-memory arrays
+        self.offsets = offsets           # (E + 1,) first row of each episode in `all_rows` order, then the total
         self._store = None
 
     def __getstate__(self):
@@ -89,7 +89,7 @@ class StoreFrames:
     def rows(self, k: str, episode: int, start: int, stop: int) -> np.ndarray:
         """Rows [start, stop) of episode number `episode` (position in `episodes`) of array `k`."""
         if self._mem is not None:
-            o = self._local[episode]
+            o = self.offsets[episode]
             return self._mem[k][o + start:o + stop]
         if self._store is None:
             self._store = EpisodeStore.open(self.path)
@@ -136,7 +136,7 @@ class WindowDataset(Dataset):
     def __init__(self, source: StoreFrames, frames: int, latents: torch.Tensor | None = None):
         self.source, self.frames, self.latents = source, frames, latents
         self.index = source.windows(frames)
-        if latents is not None and len(latents) != int(source._local[-1]):
+        if latents is not None and len(latents) != int(source.offsets[-1]):
             raise DataError("latents do not cover the source's frames")
 
     def __len__(self) -> int:
@@ -149,7 +149,7 @@ class WindowDataset(Dataset):
         out = {"state": torch.from_numpy(self.source.rows("state", ep, s, e).astype(np.float32)),
                "action": torch.from_numpy(self.source.rows("action", ep, s, e).astype(np.float32))}
         if self.latents is not None:
-            o = int(self.source._local[ep])
+            o = int(self.source.offsets[ep])
             out["h"] = self.latents[o + s:o + e]
         else:
             out["rgb"] = torch.from_numpy(np.ascontiguousarray(self.source.rows(self.source.key, ep, s, e)))

@@ -33,7 +33,8 @@ def _strip(sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 
 def vjepa2_config(sd: dict[str, torch.Tensor], img_size: int, heads: int | None) -> EncoderConfig:
-    """Encoder config read off a V-JEPA 2 state dict's shapes (heads and image size given)."""
+    """Encoder config read off a V-JEPA 2 state dict's shapes; `heads` (not in the weights) defaults
+    to width / 64, V-JEPA 2's ViT-L / ViT-H convention."""
     if "patch_embed.proj.weight" not in sd:
         raise CheckpointError("not a V-JEPA 2 ViT state dict: no patch_embed.proj.weight "
                               f"(keys start {sorted(sd)[:4]})")
@@ -71,22 +72,31 @@ def load_vjepa2(path: str | Path, img_size: int, heads: int | None = None,
     return model
 
 
+def _heads_for(path: Path, hint: EncoderConfig) -> int | None:
+    """The hint's head count if the file's width is the hint's width, else None (width / 64)."""
+    ckpt = torch.load(str(path), map_location="meta", weights_only=True)
+    sd = _strip(ckpt.get("target_encoder") or ckpt.get("encoder") or ckpt) if isinstance(ckpt, dict) else {}
+    w = sd.get("patch_embed.proj.weight")
+    return hint.heads if w is not None and w.shape[0] == hint.embed_dim else None
+
+
 def save_vjepa2(encoder: VisionTransformer, path: str | Path) -> None:
     """Write `encoder` in the V-JEPA 2 checkpoint layout (DDP `module.backbone.` prefixes)."""
     sd = {f"module.backbone.{k}": v for k, v in encoder.state_dict().items()}
     torch.save({"encoder": sd, "target_encoder": dict(sd), "predictor": {}, "epoch": 0}, str(path))
 
 
-def load_encoder(spec: str | Path, img_size: int | None = None, heads: int | None = None) -> tuple[VisionTransformer, dict]:
+def load_encoder(spec: str | Path, hint: EncoderConfig | None = None) -> tuple[VisionTransformer, dict]:
     """The frozen `E`: an exported encoder (run directory or `encoder.safetensors`) or a V-JEPA 2 file
-    (`.pt`, `.pth`, `.tar`; needs `img_size`). Returns the model (eval mode, no grad) and a description."""
+    (`.pt`, `.pth`, `.tar`), whose frame size comes from `hint.img_size` and head count from
+    `hint.heads` when the widths agree. Returns the model (eval mode, no grad) and a description."""
     p = Path(spec)
     if p.suffix in VJEPA2_SUFFIXES:
         if not p.exists():
             raise CheckpointError(f"no V-JEPA 2 checkpoint at {p}")
-        if img_size is None:
-            raise CheckpointError("loading V-JEPA 2 weights needs the frame size (encoder.img_size)")
-        enc = load_vjepa2(p, img_size, heads)
+        if hint is None:
+            raise CheckpointError("loading V-JEPA 2 weights needs the config's encoder section (img_size, heads)")
+        enc = load_vjepa2(p, hint.img_size, _heads_for(p, hint))
         info = {"kind": "encoder", "source": "vjepa2", "path": str(p), "encoder": enc.cfg.model_dump(mode="json")}
     else:
         tensors, meta = load_model(p, "encoder")

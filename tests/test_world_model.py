@@ -130,7 +130,7 @@ def test_vjepa2_layout_round_trips(cfg, tmp_path):
     x = torch.randint(0, 255, (1, 2, 64, 64, 3), dtype=torch.uint8)
     assert torch.equal(enc.encode_frames(x), loaded.encode_frames(x))
     # through the generic loader too, and a clear error for a non-ViT file
-    loaded2, info = load_encoder(path, img_size=64, heads=4)
+    loaded2, info = load_encoder(path, hint=cfg.encoder)
     assert info["source"] == "vjepa2" and torch.equal(loaded2.encode_frames(x), enc.encode_frames(x))
     torch.save({"encoder": {"module.foo": torch.zeros(1)}}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="patch_embed"):

@@ -53,7 +53,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     h = encode_source(encoder, source, device)
     states = torch.from_numpy(source.all_rows("state").astype(np.float32))
     actions = torch.from_numpy(source.all_rows("action").astype(np.float32))
-    offsets = source._local
+    offsets = source.offsets
     rng = np.random.default_rng(seed)
 
     windows = source.windows(steps + 1)

@@ -297,6 +297,7 @@ def fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_dir
     if step != last_ckpt:
         checkpoint()
     wall = time.perf_counter() - t0
-    val = validate()
+    last = history[-1] if history and history[-1]["step"] == step else {}
+    val = {k: v for k, v in last.items() if k.startswith("val_")} or validate()
     logs.close()
     return FitResult(str(run_dir), step, total, resumed, last_loss, samples / max(wall, 1e-9), wall, val, history)

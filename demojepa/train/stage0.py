@@ -73,7 +73,7 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
                  encode_progress: Callable[[int, int], None] | None = None) -> FitResult:
     device = device or default_device()
     seed_everything(cfg.run.seed)
-    encoder, enc_info = load_encoder(encoder_spec, cfg.encoder.img_size, cfg.encoder.heads)
+    encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
     with EpisodeStore.open(store) as s:
         split = split_episodes(s, cfg.data.val_fraction, cfg.run.seed)
     train = StoreFrames(store, split.train, cfg.data.key, cfg.data.in_memory or cfg.stage0.cache_latents)
