@@ -26,10 +26,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 data_app = typer.Typer(help="Make, inspect, render and view datasets (Zarr episode stores).", no_args_is_help=True)
-train_app = typer.Typer(help="Train the Demo-JEPA models: the JEPA encoder and the stage-0 world model "
-                             "(the Dreamer Predictor and stage 2 are not built yet).", no_args_is_help=True)
-eval_app = typer.Typer(help="Evaluate trained models (the world model; closed-loop imitation is not built yet).",
-                       no_args_is_help=True)
+train_app = typer.Typer(help="Train the Demo-JEPA models: the JEPA encoder, the stage-0 world model, the "
+                             "stage-1 Dreamer Predictor and stage-2 action co-training.", no_args_is_help=True)
+eval_app = typer.Typer(help="Evaluate trained models: the world model and the Dreamer Predictor "
+                            "(closed-loop imitation is not built yet).", no_args_is_help=True)
 app.add_typer(data_app, name="data")
 app.add_typer(train_app, name="train")
 app.add_typer(eval_app, name="eval")
@@ -643,6 +643,92 @@ def train_stage0_cmd(
     _train("stage 0", run, {"stage": "stage0", "store": str(store), "config": cfg.name,
                             "encoder": str(encoder or out_dir / "encoder_pretrain"),
                             "world_model": str(out_dir / "world_model.safetensors")}, as_json)
+
+
+@train_app.command("stage1")
+def train_stage1_cmd(
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store (from `djepa data retarget` or `djepa data align`)."),
+    encoder: Path = typer.Option(..., "--encoder", help="The stage-0 run (its frozen encoder defines the goal space)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
+    fusion: Optional[str] = typer.Option(None, help="conv3d (the paper) or meanpool (the w/o-Conv3D ablation). "
+                                         "Default: the config's dreamer.fusion."),
+    overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Stage 1: the Dreamer Predictor on paired videos (frozen encoder): cross-attention for
+    embodiment and motion, Conv3D fusion, 4 blocks -> latent goal; L2 to E(o^t_{k+n}); temporal
+    perturbation delta ~ U(-r, r). Writes OUT/dreamer.safetensors (+ .json) and OUT/encoder.*."""
+    from demojepa.train.stage1 import train_stage1
+
+    if fusion is not None:
+        overrides = [*overrides, f"dreamer.fusion={fusion}"]
+    cfg = _model_config(config, overrides)
+
+    def run(bar):
+        job = bar.add_task("encode frames", total=None)
+        return train_stage1(str(pairs), cfg, out_dir, str(encoder), max_steps=max_steps,
+                            progress=_fit_progress(bar, "train"),
+                            encode_progress=lambda d, n: bar.update(job, completed=d, total=n))
+
+    _train("stage 1", run, {"stage": "stage1", "pairs": str(pairs), "config": cfg.name, "fusion": cfg.dreamer.fusion,
+                            "dreamer": str(out_dir / "dreamer.safetensors")}, as_json)
+
+
+@train_app.command("stage2")
+def train_stage2_cmd(
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store whose target store has actions."),
+    stage0: Path = typer.Option(..., "--stage0", help="The stage-0 run (world model to fine-tune, encoder)."),
+    stage1: Path = typer.Option(..., "--stage1", help="The stage-1 run (frozen Dreamer Predictor, same encoder)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
+    overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Stage 2: action co-training. P frozen; F_wm fine-tuned so its rollout with the recorded target
+    actions reaches P's goal (L_plan), plus stage2.stage0_weight x the stage-0 loss. Writes
+    OUT/world_model.*, OUT/encoder.*, OUT/dreamer.* (what the planner loads)."""
+    from demojepa.train.stage2 import train_stage2
+
+    cfg = _model_config(config, overrides)
+
+    def run(bar):
+        job = bar.add_task("encode frames", total=None)
+        return train_stage2(str(pairs), cfg, out_dir, str(stage0), str(stage1), max_steps=max_steps,
+                            progress=_fit_progress(bar, "train"),
+                            encode_progress=lambda d, n: bar.update(job, completed=d, total=n))
+
+    _train("stage 2", run, {"stage": "stage2", "pairs": str(pairs), "config": cfg.name,
+                            "world_model": str(out_dir / "world_model.safetensors")}, as_json)
+
+
+@eval_app.command("predictor")
+def eval_predictor_cmd(
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="A `djepa train stage1` run directory."),
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store: the training one (its held-out pairs are used) "
+                               "or another (all pairs)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Goal error of the Dreamer Predictor on held-out pairs per suite (grounding / bridging /
+    zero-shot), against the naive goal (the source future latent) and copy-current; retrieval@1."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.data import DataError
+    from demojepa.evaluate.predictor import eval_predictor
+    from pipelines.store import StoreError
+
+    try:
+        result = eval_predictor(str(checkpoint), str(pairs))
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    table = Table("suite", "pairs", "goal MSE", "naive MSE", "copy-current MSE", "retrieval@1", "within 1")
+    for suite, r in result["suites"].items():
+        table.add_row(suite, str(r["pairs"]), f"{r['goal_mse']:.4f}", f"{r['naive_mse']:.4f}",
+                      f"{r['copy_current_mse']:.4f}", f"{r['retrieval_at_1']:.2f}", f"{r['retrieval_within_1']:.2f}")
+    out.print(table)
 
 
 @eval_app.command("world-model")

@@ -149,6 +149,84 @@ class Stage0Config(_Strict):
         return self
 
 
+class DreamerConfig(_Strict):
+    """Dreamer Predictor `P_theta` (paper Method, Table "latent goal predictor"): two multi-head
+    cross-attentions on the frozen encoder's patch latents, a Conv3D fusion (or mean pooling, the
+    "w/o Conv3D" ablation) and `depth` self-attention blocks decoding the latent goal."""
+
+    dim: int = 128                  # width of the attentions and of the decoder T
+    heads: int = 4
+    depth: int = 4                  # self-attention blocks of T (paper: 4)
+    mlp_ratio: float = 4.0          # paper: 4.0
+    up_dim: int = 64                # Conv3D fusion channels (paper: 64)
+    init_std: float = 0.02          # paper: 0.02
+    fusion: Literal["conv3d", "meanpool"] = "conv3d"
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.dim % self.heads or (self.dim // self.heads) < 6:
+            raise ValueError("dreamer.dim must be divisible by heads with dim / heads >= 6")
+        return self
+
+
+class Stage1Config(_Strict):
+    """Stage-1 training of `P_theta` on pairs: goal offset `n` frames, temporal perturbation radius `r`."""
+
+    n: int = 2
+    r: int = 1
+    optim: OptimConfig = OptimConfig()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.n < 1 or self.r < 0:
+            raise ValueError(f"need n >= 1 and r >= 0, got n={self.n}, r={self.r}")
+        return self
+
+
+class Stage2Config(_Strict):
+    """Stage-2 action co-training: `P_theta` frozen, `F_wm` fine-tuned toward its goals
+    (`L_plan`), plus `stage0_weight` x the stage-0 loss on the same target windows."""
+
+    stage0_weight: float = 0.5
+    optim: OptimConfig = OptimConfig(lr=3e-4, total=200, warmup=10)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.stage0_weight < 0:
+            raise ValueError("stage0_weight must be >= 0")
+        return self
+
+
+# The paper's simulation split (Table "main results"): grounding = both stages, bridging = stage I only,
+# zero-shot = neither (also every task not named here: lift, stack, door).
+PAPER_GROUNDING = ("basketball_in_hoop", "change_channel", "close_box")
+PAPER_BRIDGING = ("push_button", "pick_and_lift", "slide_block_to_target", "pick_up_cup")
+
+
+class SplitConfig(_Strict):
+    """Which tasks each stage trains on; the evaluation suites follow (DESIGN.md): behaviour
+    grounding = in both, cross-embodiment bridging = stage I only, zero-shot = neither. The default is
+    the paper's split; an empty list means every task (the `tiny` preset)."""
+
+    stage1_tasks: tuple[str, ...] = PAPER_GROUNDING + PAPER_BRIDGING
+    stage2_tasks: tuple[str, ...] = PAPER_GROUNDING
+
+    @model_validator(mode="after")
+    def _check(self):
+        from pipelines.tasks import all_tasks
+
+        known = set(all_tasks())
+        unknown = sorted(set(self.stage1_tasks + self.stage2_tasks) - known)
+        if unknown:
+            raise ValueError(f"unknown task(s) {unknown}; tasks: {', '.join(sorted(known))}")
+        return self
+
+    def suite(self, task: str) -> str:
+        in1 = not self.stage1_tasks or task in self.stage1_tasks
+        in2 = not self.stage2_tasks or task in self.stage2_tasks
+        return "grounding" if in1 and in2 else "bridging" if in1 else "zero_shot" if not in2 else "stage2_only"
+
+
 class DataConfig(_Strict):
     """Which frames to read and how to split: validation episodes are whole, held-out scenes."""
 
@@ -178,6 +256,10 @@ class DemoJepaConfig(_Strict):
     pretrain: PretrainConfig = PretrainConfig()
     world_model: WorldModelConfig = WorldModelConfig()
     stage0: Stage0Config = Stage0Config()
+    dreamer: DreamerConfig = DreamerConfig()
+    stage1: Stage1Config = Stage1Config()
+    stage2: Stage2Config = Stage2Config()
+    split: SplitConfig = SplitConfig()
     data: DataConfig = DataConfig()
     run: RunConfig = RunConfig()
 

@@ -182,3 +182,42 @@ class EpochBatchSampler(Sampler):
             j = (b * self.world + self.rank) * B
             idx = perm[j:j + B].tolist()
             yield [(i, (self.seed * 1_000_003 + self.epoch) * 100_003 + i) for i in idx]
+
+
+class PairWindows(Dataset):
+    """Stage-1 samples from paired episodes, on precomputed latents.
+
+    `h_t`, `h_s`: layer-normed latents of the target / source rows; `pairs`: per pair
+    (first target row, first source row, frame_map) with frame_map[k] = the source frame (within
+    its episode) matching target frame k. Sample (pair, k), k in [0, L - 1 - n]:
+    z^t_k, z^s_i with i = frame_map[clip(k + delta, 0, L - 1)], delta ~ U{-r..r} (temporal
+    perturbation, drawn from the sample's seed), z^s_j with j = frame_map[k + n], goal z^t_{k+n};
+    with target `states` / `actions` rows also the window k..k+n (latents, states, actions)."""
+
+    def __init__(self, h_t: torch.Tensor, h_s: torch.Tensor, pairs: list[tuple[int, int, np.ndarray]],
+                 n: int, r: int = 0, states: torch.Tensor | None = None, actions: torch.Tensor | None = None):
+        self.h_t, self.h_s, self.pairs, self.n, self.r = h_t, h_s, pairs, n, r
+        self.states, self.actions = states, actions
+        self.index = np.array([(p, k) for p, (_, _, fm) in enumerate(pairs) for k in range(len(fm) - n)],
+                              dtype=np.int64).reshape(-1, 2)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def source_index(self, p: int, k: int, delta: int) -> tuple[int, int]:
+        """(i, j): the perturbed current and the future source frame of target frame k of pair p."""
+        fm = self.pairs[p][2]
+        return int(fm[min(max(k + delta, 0), len(fm) - 1)]), int(fm[k + self.n])
+
+    def __getitem__(self, item) -> dict:
+        i, seed = item if isinstance(item, tuple) else (item, None)
+        p, k = (int(x) for x in self.index[i])
+        delta = int(np.random.default_rng(seed).integers(-self.r, self.r + 1)) if self.r and seed is not None else 0
+        t0, s0, _ = self.pairs[p]
+        si, sj = self.source_index(p, k, delta)
+        out = {"z_t": self.h_t[t0 + k], "z_s": self.h_s[s0 + si], "z_sn": self.h_s[s0 + sj],
+               "goal": self.h_t[t0 + k + self.n], "pair": p, "k": k, "delta": delta}
+        if self.states is not None:     # stage 2: the target window k..k+n with its states and actions
+            w = slice(t0 + k, t0 + k + self.n + 1)
+            out.update(h=self.h_t[w], state=self.states[w], action=self.actions[w])
+        return out

@@ -16,5 +16,16 @@ stage0:
   loss: smooth_l1
   cache_latents: true
   optim: {batch_size: 32, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 100, warmup: 5}
+dreamer: {dim: 384, heads: 6, depth: 4, mlp_ratio: 4.0, up_dim: 64, init_std: 0.02, fusion: conv3d}
+stage1:
+  n: 2
+  r: 1
+  optim: {batch_size: 32, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 100, warmup: 5}
+stage2:
+  stage0_weight: 0.5
+  optim: {batch_size: 32, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 100, warmup: 5}
+split:   # the paper's simulation split: grounding = both stages, bridging = stage I only, zero-shot = neither
+  stage1_tasks: [basketball_in_hoop, change_channel, close_box, push_button, pick_and_lift, slide_block_to_target, pick_up_cup]
+  stage2_tasks: [basketball_in_hoop, change_channel, close_box]
 data: {key: rgb, val_fraction: 0.1, workers: 4, in_memory: true}
 run: {seed: 0, log_every: 20, ckpt_every: 1000, keep_checkpoints: 2, bf16: true}

@@ -19,5 +19,16 @@ stage0:
   loss: l1
   cache_latents: false
   optim: {batch_size: 24, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 315, warmup: 15}
+dreamer: {dim: 1024, heads: 16, depth: 4, mlp_ratio: 4.0, up_dim: 64, init_std: 0.02, fusion: conv3d}
+stage1:
+  n: 2
+  r: 1
+  optim: {batch_size: 16, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 315, warmup: 15}
+stage2:
+  stage0_weight: 0.5
+  optim: {batch_size: 16, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 315, warmup: 15}
+split:   # the paper's simulation split: grounding = both stages, bridging = stage I only, zero-shot = neither
+  stage1_tasks: [basketball_in_hoop, change_channel, close_box, push_button, pick_and_lift, slide_block_to_target, pick_up_cup]
+  stage2_tasks: [basketball_in_hoop, change_channel, close_box]
 data: {key: rgb, val_fraction: 0.1, workers: 8, in_memory: false}
 run: {seed: 0, log_every: 50, ckpt_every: 2000, keep_checkpoints: 3, bf16: true}

@@ -16,5 +16,14 @@ stage0:
   loss: smooth_l1         # quadratic below 0.05: most tokens do not move, see demojepa/world_model.py
   cache_latents: true
   optim: {batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 800, warmup: 20}
+dreamer: {dim: 128, heads: 4, depth: 4, mlp_ratio: 4.0, up_dim: 64, init_std: 0.02, fusion: conv3d}
+stage1:
+  n: 2
+  r: 1
+  optim: {batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 400, warmup: 20}
+stage2:
+  stage0_weight: 0.5
+  optim: {batch_size: 16, lr: 3.0e-4, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 200, warmup: 10}
+split: {stage1_tasks: [], stage2_tasks: []}   # every task in both stages (the paper's split: base / paper)
 data: {key: rgb, val_fraction: 0.15, workers: 0, in_memory: true}
 run: {seed: 0, log_every: 10, ckpt_every: 200, keep_checkpoints: 2}
