@@ -777,12 +777,14 @@ def quickstart(
     episodes: int = typer.Option(2, help="Episodes per task."),
     workers: int = typer.Option(2, help="Worker processes."),
     source: str = typer.Option("sawyer", help="Arm that replays the Panda episodes (cross-embodiment pairs)."),
-    train: bool = typer.Option(True, "--train/--no-train", help="Also train the tiny encoder and world model "
-                               "(stage 0) on the Panda store and evaluate it (a few minutes on a CPU)."),
+    train: bool = typer.Option(True, "--train/--no-train", help="Also train the tiny encoder, world model, "
+                               "Dreamer Predictor and co-training on these stores and evaluate them (a few "
+                               "minutes on a CPU)."),
 ):
     """Run the main job on small built-in defaults: a small Panda dataset of three tasks, its replay on
     a Sawyer (source store + exact pairs), videos (each episode; each pair side by side), then the
-    `tiny` JEPA encoder and stage-0 world model trained on the Panda store and evaluated."""
+    `tiny` JEPA encoder, world model (stage 0), Dreamer Predictor (stage 1) and co-training (stage 2)
+    trained on those stores and evaluated."""
     from pipelines.generate import GenerateConfig, generate
     from pipelines.pairs import open_pairs
     from pipelines.retarget.stage import RetargetConfig, retarget
@@ -820,27 +822,35 @@ def quickstart(
     result = {"generate": summary.to_dict(), "store": s.summary(), "retarget": rt.to_dict(),
               "videos": videos, "pair_videos": pair_videos}
     if train:
-        result["training"] = _quickstart_training(out_dir, str(store_path))
+        result["training"] = _quickstart_training(out_dir, str(store_path), str(pairs_path))
     (out_dir / "summary.json").write_text(json.dumps(result, indent=2, default=_json_default))
     emit_json(result)
 
 
-def _quickstart_training(out_dir: Path, store: str) -> dict:
-    """Encoder, stage 0 and the world-model evaluation: the `tiny` preset, shortened to 300 steps each
-    (a smoke run of the training path on six episodes; README "Measured" has the real recipe)."""
+def _quickstart_training(out_dir: Path, store: str, pairs: str) -> dict:
+    """Encoder, stage 0, stage 1, stage 2 and the evaluations: the `tiny` preset, shortened (300 /
+    300 / 200 / 100 steps; a smoke run of the training path on six episodes; README "Measured" has
+    the real recipe)."""
     from demojepa.config import load_config
+    from demojepa.evaluate.predictor import eval_predictor
     from demojepa.evaluate.world_model import eval_world_model
     from demojepa.train.encoder import train_encoder
     from demojepa.train.stage0 import train_stage0
+    from demojepa.train.stage1 import train_stage1
+    from demojepa.train.stage2 import train_stage2
 
-    cfg = load_config("tiny", {"pretrain.optim.total": 300, "stage0.optim.total": 300})
-    enc_dir, s0_dir = out_dir / "encoder", out_dir / "stage0"
+    cfg = load_config("tiny", {"pretrain.optim.total": 300, "stage0.optim.total": 300,
+                               "stage1.optim.total": 200, "stage2.optim.total": 100})
+    enc_dir, s0_dir, s1_dir, s2_dir = (out_dir / d for d in ("encoder", "stage0", "stage1", "stage2"))
     with _progress("quickstart") as bar:
         enc = train_encoder(store, cfg, enc_dir, progress=_fit_progress(bar, "encoder"))
         s0 = train_stage0(store, cfg, s0_dir, str(enc_dir), progress=_fit_progress(bar, "world model"))
-    evaluation = eval_world_model(str(s0_dir), store)
+        s1 = train_stage1(pairs, cfg, s1_dir, str(s0_dir), progress=_fit_progress(bar, "dreamer predictor"))
+        s2 = train_stage2(pairs, cfg, s2_dir, str(s0_dir), str(s1_dir), progress=_fit_progress(bar, "co-training"))
     return {"encoder": _fit_summary(enc, {"stage": "encoder"}), "stage0": _fit_summary(s0, {"stage": "stage0"}),
-            "eval_world_model": evaluation,
+            "stage1": _fit_summary(s1, {"stage": "stage1"}), "stage2": _fit_summary(s2, {"stage": "stage2"}),
+            "eval_world_model": eval_world_model(str(s0_dir), store),
+            "eval_predictor": eval_predictor(str(s1_dir), pairs),
             "note": "a smoke run: six episodes are too few for a world model that beats copy-last "
                     "(ratio < 1); see the README's stage-0 recipe for one that does"}
 
