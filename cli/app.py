@@ -584,6 +584,7 @@ def _fit_summary(result, extra: dict) -> dict:
     return {**extra, "run_dir": result.run_dir, "steps": result.steps, "total_steps": result.total_steps,
             "resumed_from": result.resumed_from, "final_loss": result.loss,
             "samples_per_s": result.samples_per_s, "wall_s": result.wall_s, "validation": result.val,
+            "validation_before": result.val_initial,
             "complete": result.steps >= result.total_steps}
 
 

@@ -47,6 +47,7 @@ class FitResult:
     samples_per_s: float
     wall_s: float
     val: dict = field(default_factory=dict)
+    val_initial: dict = field(default_factory=dict)   # validation before the first step (fresh runs)
     history: list[dict] = field(default_factory=list)
 
 
@@ -252,6 +253,7 @@ def fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_dir
     history: list[dict] = []
     last_loss, t0, samples, last_ckpt = float("nan"), time.perf_counter(), 0, step
     t_log, n_log = time.perf_counter(), 0
+    val_initial = validate() if step == 0 and stop > 0 else {}
     objective.module.train()
     while step < stop:
         sampler.set_position(epoch, batch_pos)
@@ -300,4 +302,5 @@ def fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_dir
     last = history[-1] if history and history[-1]["step"] == step else {}
     val = {k: v for k, v in last.items() if k.startswith("val_")} or validate()
     logs.close()
-    return FitResult(str(run_dir), step, total, resumed, last_loss, samples / max(wall, 1e-9), wall, val, history)
+    return FitResult(str(run_dir), step, total, resumed, last_loss, samples / max(wall, 1e-9), wall, val,
+                     val_initial, history)
