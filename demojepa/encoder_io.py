@@ -15,7 +15,11 @@ from pathlib import Path
 
 import torch
 
-from demojepa.checkpoint import CheckpointError, load_model, load_state_strict
+from collections.abc import Callable
+
+from torch import nn
+
+from demojepa.checkpoint import CheckpointError, check_architecture, load_model, load_state_strict
 from demojepa.config import EncoderConfig
 from demojepa.encoder import VisionTransformer
 
@@ -109,3 +113,18 @@ def load_encoder(spec: str | Path, hint: EncoderConfig | None = None) -> tuple[V
         info = {**meta, "path": str(p)}
     enc.eval().requires_grad_(False)
     return enc, info
+
+
+def load_with_encoder(path: str | Path, kind: str, build: Callable[[dict, EncoderConfig], nn.Module],
+                      device: torch.device | None = None) -> tuple[VisionTransformer, nn.Module, dict]:
+    """A run's exported `kind` model and the encoder saved beside it (eval mode, frozen).
+    `build(meta, encoder_cfg)` makes the empty model from the model's JSON."""
+    device = device or torch.device("cpu")
+    tensors, meta = load_model(path, kind)
+    root = Path(path) if Path(path).is_dir() else Path(path).parent
+    encoder, info = load_encoder(root / "encoder")
+    check_architecture(meta["encoder"], info["encoder"], f"encoder next to {path}")
+    model = build(meta, encoder.cfg)
+    load_state_strict(model, tensors, f"{kind} {path}")
+    model.eval().requires_grad_(False)
+    return encoder.to(device), model.to(device), meta

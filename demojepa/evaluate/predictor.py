@@ -18,7 +18,6 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from demojepa.config import SplitConfig, config_from_dict

@@ -46,8 +46,8 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     held_out = "validation split" if _same_store(store, meta["store"]) else "all episodes"
     episodes = meta["split"]["val"] if held_out == "validation split" else list(range(n_eps))
     if not episodes:
-        raise DataError(f"no held-out episodes: the run's validation split is empty (data.val_fraction = 0); "
-                        f"evaluate on another store")
+        raise DataError("no held-out episodes: the run's validation split is empty (data.val_fraction = 0); "
+                        "evaluate on another store")
     source = StoreFrames(store, episodes, meta.get("data_key", "rgb"), in_memory=True)
     encoder.check_frames(*source.frame_shape[:2])
     h = encode_source(encoder, source, device)

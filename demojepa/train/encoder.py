@@ -61,3 +61,10 @@ def train_encoder(store: str, cfg: DemoJepaConfig, run_dir: str | Path, *, max_s
         save_model(Path(run_dir) / "encoder", objective.module.target_encoder.state_dict(),
                    encoder_meta(cfg, store, result.steps))
     return result
+
+
+def export_encoder(run_dir: Path, encoder, cfg: DemoJepaConfig, enc_info: dict) -> None:
+    """Save the frozen encoder a later stage used next to that stage's model (self-contained runs)."""
+    save_model(Path(run_dir) / "encoder", encoder.state_dict(),
+               {**encoder_meta(cfg, enc_info.get("store", ""), int(enc_info.get("step", 0))),
+                "encoder": encoder.cfg.model_dump(mode="json"), "source": enc_info.get("source", "djepa")})

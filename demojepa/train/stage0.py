@@ -17,12 +17,12 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from demojepa.checkpoint import check_architecture, load_model, load_state_strict, save_model
+from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig, WorldModelConfig
 from demojepa.data import StoreFrames, WindowDataset, split_episodes
 from demojepa.encoder import VisionTransformer, encode_in_batches
-from demojepa.encoder_io import load_encoder
-from demojepa.train.encoder import encoder_meta
+from demojepa.encoder_io import load_encoder, load_with_encoder
+from demojepa.train.encoder import export_encoder
 from demojepa.train.loop import FitResult, is_main_process, default_device, fit, seed_everything
 from demojepa.world_model import WorldModel
 from pipelines.store import EpisodeStore
@@ -97,9 +97,7 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
                  workers=cfg.data.workers, device=device, max_steps=max_steps, progress=progress)
     if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
-        save_model(run_dir / "encoder", encoder.state_dict(),
-                   {**encoder_meta(cfg, enc_info.get("store", ""), int(enc_info.get("step", 0))),
-                    "encoder": enc_cfg.model_dump(mode="json"), "source": enc_info.get("source", "djepa")})
+        export_encoder(run_dir, encoder, cfg, enc_info)
         save_model(run_dir / "world_model", wm.state_dict(),
                    {"kind": "world_model", "world_model": cfg.world_model.model_dump(mode="json"),
                     "encoder": enc_cfg.model_dump(mode="json"), "stage0": cfg.stage0.model_dump(mode="json"),
@@ -109,13 +107,6 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
 
 
 def load_stage0(path: str | Path, device: torch.device | None = None) -> tuple[VisionTransformer, WorldModel, dict]:
-    """Encoder and world model of a finished stage-0 run (directory, or `world_model.safetensors`)."""
-    device = device or torch.device("cpu")
-    tensors, meta = load_model(path, "world_model")
-    root = Path(path) if Path(path).is_dir() else Path(path).parent
-    encoder, enc_info = load_encoder(root / "encoder")
-    check_architecture(meta["encoder"], enc_info["encoder"], f"encoder next to {path}")
-    wm = WorldModel(WorldModelConfig(**meta["world_model"]), encoder.cfg)
-    load_state_strict(wm, tensors, f"world model {path}")
-    wm.eval().requires_grad_(False)
-    return encoder.to(device), wm.to(device), meta
+    """Encoder and world model of a finished stage-0 (or stage-2) run (directory, or `world_model.safetensors`)."""
+    return load_with_encoder(path, "world_model", lambda meta, enc: WorldModel(WorldModelConfig(**meta["world_model"]), enc),
+                             device)

@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from demojepa.checkpoint import load_model, load_state_strict, save_model
+from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig, DreamerConfig
 from demojepa.data import DataError, PairWindows, StoreFrames, split_episodes
 from demojepa.dreamer import DreamerPredictor
 from demojepa.encoder import VisionTransformer
-from demojepa.encoder_io import load_encoder
-from demojepa.train.encoder import encoder_meta
+from demojepa.encoder_io import load_encoder, load_with_encoder
+from demojepa.train.encoder import export_encoder
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
 from demojepa.train.stage0 import encode_source
 from pipelines.pairs import open_pairs
@@ -84,8 +84,19 @@ def pair_latents(pairs_path: str, encoder: VisionTransformer, cfg: DemoJepaConfi
     return PairLatents(h_t, h_s, rows, [str(t) for t in meta["task"]], train, val, states, actions)
 
 
-def select(latents: PairLatents, ids: list[int], tasks: tuple[str, ...]) -> list[int]:
-    return [i for i in ids if not tasks or latents.tasks[i] in tasks]
+def stage_windows(latents: PairLatents, tasks: tuple[str, ...], field: str, n: int, r: int,
+                  with_actions: bool = False) -> tuple[PairWindows, PairWindows | None]:
+    """Training (perturbed) and validation (unperturbed) samples of the pairs whose task is in
+    `tasks` (every task when empty); `field` names the config field in the error."""
+    def select(ids):
+        return [i for i in ids if not tasks or latents.tasks[i] in tasks]
+
+    train_ids, val_ids = select(latents.train), select(latents.val)
+    if not train_ids:
+        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
+                        f"{field} {list(tasks)}")
+    return (latents.windows(train_ids, n, r, with_actions),
+            latents.windows(val_ids, n, 0, with_actions) if val_ids else None)
 
 
 class Stage1Objective:
@@ -116,22 +127,14 @@ def train_stage1(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, enco
     encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
     encoder.to(device)
     latents = pair_latents(pairs_path, encoder, cfg, device, encode_progress)
-    train_ids = select(latents, latents.train, cfg.split.stage1_tasks)
-    if not train_ids:
-        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
-                        f"split.stage1_tasks {list(cfg.split.stage1_tasks)}")
-    val_ids = select(latents, latents.val, cfg.split.stage1_tasks)
-    ds = latents.windows(train_ids, cfg.stage1.n, cfg.stage1.r)
-    vds = latents.windows(val_ids, cfg.stage1.n, 0) if val_ids else None
+    ds, vds = stage_windows(latents, cfg.split.stage1_tasks, "split.stage1_tasks", cfg.stage1.n, cfg.stage1.r)
     predictor = DreamerPredictor(cfg.dreamer, encoder.cfg)
     config = {"stage": "stage1", "pairs": str(pairs_path), "encoder": enc_info.get("path"), **cfg.to_dict()}
     result = fit(Stage1Objective(predictor), ds, cfg.stage1.optim, cfg.run, run_dir, config, val_dataset=vds,
                  device=device, max_steps=max_steps, progress=progress)
     if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
-        save_model(run_dir / "encoder", encoder.state_dict(),
-                   {**encoder_meta(cfg, enc_info.get("store", ""), int(enc_info.get("step", 0))),
-                    "encoder": encoder.cfg.model_dump(mode="json")})
+        export_encoder(run_dir, encoder, cfg, enc_info)
         save_model(run_dir / "dreamer", predictor.state_dict(),
                    {"kind": "dreamer", "dreamer": cfg.dreamer.model_dump(mode="json"),
                     "encoder": encoder.cfg.model_dump(mode="json"), "stage1": cfg.stage1.model_dump(mode="json"),
@@ -142,11 +145,6 @@ def train_stage1(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, enco
 
 
 def load_stage1(path: str | Path, device: torch.device | None = None) -> tuple[VisionTransformer, DreamerPredictor, dict]:
-    device = device or torch.device("cpu")
-    tensors, meta = load_model(path, "dreamer")
-    root = Path(path) if Path(path).is_dir() else Path(path).parent
-    encoder, _ = load_encoder(root / "encoder")
-    predictor = DreamerPredictor(DreamerConfig(**meta["dreamer"]), encoder.cfg)
-    load_state_strict(predictor, tensors, f"Dreamer Predictor {path}")
-    predictor.eval().requires_grad_(False)
-    return encoder.to(device), predictor.to(device), meta
+    """Encoder and Dreamer Predictor of a finished stage-1 (or stage-2) run."""
+    return load_with_encoder(path, "dreamer", lambda meta, enc: DreamerPredictor(DreamerConfig(**meta["dreamer"]), enc),
+                             device)

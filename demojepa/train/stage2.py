@@ -19,10 +19,9 @@ import torch
 
 from demojepa.checkpoint import CheckpointError, save_model
 from demojepa.config import DemoJepaConfig
-from demojepa.data import DataError
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
 from demojepa.train.stage0 import load_stage0
-from demojepa.train.stage1 import load_stage1, pair_latents, select
+from demojepa.train.stage1 import load_stage1, pair_latents, stage_windows
 
 
 class Stage2Objective:
@@ -75,13 +74,8 @@ def train_stage2(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, stag
                               f"n = {p_meta['stage1']['n']}")
     wm.requires_grad_(True).train()
     latents = pair_latents(pairs_path, encoder, cfg, device, encode_progress)
-    train_ids = select(latents, latents.train, cfg.split.stage2_tasks)
-    if not train_ids:
-        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
-                        f"split.stage2_tasks {list(cfg.split.stage2_tasks)}")
-    val_ids = select(latents, latents.val, cfg.split.stage2_tasks)
-    ds = latents.windows(train_ids, cfg.stage1.n, cfg.stage1.r, with_actions=True)
-    vds = latents.windows(val_ids, cfg.stage1.n, 0, with_actions=True) if val_ids else None
+    ds, vds = stage_windows(latents, cfg.split.stage2_tasks, "split.stage2_tasks", cfg.stage1.n, cfg.stage1.r,
+                            with_actions=True)
     config = {"stage": "stage2", "pairs": str(pairs_path), "stage0": str(stage0), "stage1": str(stage1),
               **cfg.to_dict()}
     result = fit(Stage2Objective(wm, predictor, cfg), ds, cfg.stage2.optim, cfg.run, run_dir, config,
