@@ -221,3 +221,15 @@ def test_worker_processes_read_the_store_lazily_and_load_the_same_batches(store)
             assert src._store is None              # the parent opened no reader; each worker its own
     for a, b in zip(batches[0], batches[2]):
         assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["action"], b["action"])
+
+
+def test_on_the_fly_encoding_from_zarr_matches_cached_latents(store, encoder_run, tmp_path):
+    """The `paper` path (frames read from Zarr by loader workers, encoded per batch) trains exactly
+    like the cached-latents path."""
+    base = {**SMALL, "stage0.optim.total": 3, "stage0.optim.warmup": 1, "run.log_every": 1}
+    cached = train_stage0(store, load_config("tiny", base), tmp_path / "c", encoder_run[0])
+    lazy = train_stage0(store, load_config("tiny", {**base, "stage0.cache_latents": False, "data.in_memory": False,
+                                                    "data.workers": 2}), tmp_path / "l", encoder_run[0])
+    assert [r["step"] for r in lazy.history] == [1, 2, 3]
+    for a, b in zip(cached.history, lazy.history):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-4)
