@@ -409,20 +409,27 @@ def _aligner_config(size, dim, temperature, mixture, window, per_task=True):
                          per_task=per_task)
 
 
+# Options shared by `data align` and `data align-eval` (defaults = alignment.model.AlignerConfig's).
+_ALIGN_MODEL = typer.Option(None, "--model", help="Use this trained aligner instead of training one.")
+_ALIGN_STEPS = typer.Option(1000, help="Training steps.")
+_ALIGN_SIZE = typer.Option(48, help="Frames are resized to SIZE x SIZE for the aligner.")
+_ALIGN_DIM = typer.Option(32, help="Embedding dimension.")
+_ALIGN_TEMPERATURE = typer.Option(0.1, help="Soft nearest-neighbour temperature.")
+_ALIGN_MIXTURE = typer.Option(2, help="GTCC mixture components of the matching distribution (1 = TCC).")
+_ALIGN_WINDOW = typer.Option(5, help="Frames of context of the learned drop (odd).")
+_ALIGN_PER_TASK = typer.Option(True, "--per-task/--shared", help="One aligner per task, or one shared by all tasks.")
+
+
 @data_app.command("align")
 def data_align(
     src: Path = typer.Option(..., "--src", help="Source store (episodes of the source arm)."),
     tgt: Path = typer.Option(..., "--tgt", help="Target store (episodes of the target arm, same tasks)."),
     out_path: Path = typer.Option(..., "--out", "-o", help="Pairs store to write (method 'gtcc')."),
-    model: Optional[Path] = typer.Option(None, "--model", help="Use this trained aligner instead of training one."),
+    model: Optional[Path] = _ALIGN_MODEL,
     save_model: Optional[Path] = typer.Option(None, "--save-model", help="Save the trained aligner here (.pt)."),
-    steps: int = typer.Option(1000, help="Training steps."),
-    size: int = typer.Option(48, help="Frames are resized to SIZE x SIZE for the aligner."),
-    dim: int = typer.Option(32, help="Embedding dimension."),
-    temperature: float = typer.Option(0.1, help="Soft nearest-neighbour temperature."),
-    mixture: int = typer.Option(2, help="GTCC mixture components of the matching distribution (1 = TCC)."),
-    window: int = typer.Option(5, help="Frames of context of the learned drop (odd)."),
-    per_task: bool = typer.Option(True, "--per-task/--shared", help="One aligner per task, or one shared by all tasks."),
+    steps: int = _ALIGN_STEPS, size: int = _ALIGN_SIZE, dim: int = _ALIGN_DIM,
+    temperature: float = _ALIGN_TEMPERATURE, mixture: int = _ALIGN_MIXTURE, window: int = _ALIGN_WINDOW,
+    per_task: bool = _ALIGN_PER_TASK,
     seed: int = typer.Option(0, help="Training seed."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a pairs store made with other settings."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
@@ -452,15 +459,12 @@ def data_align(
 @data_app.command("align-eval")
 def data_align_eval(
     pairs: Path = typer.Option(..., "--pairs", help="Retargeted pairs store (exact maps = ground truth)."),
-    model: Optional[Path] = typer.Option(None, "--model", help="Use this trained aligner instead of training one."),
-    steps: int = typer.Option(1000, help="Training steps."),
+    model: Optional[Path] = _ALIGN_MODEL,
+    steps: int = _ALIGN_STEPS,
     warps: int = typer.Option(1, help="Random time warps (with pauses) per pair."),
-    size: int = typer.Option(48, help="Aligner frame size."),
-    dim: int = typer.Option(32, help="Embedding dimension."),
-    temperature: float = typer.Option(0.1, help="Soft nearest-neighbour temperature."),
-    mixture: int = typer.Option(2, help="GTCC mixture components (1 = TCC)."),
-    window: int = typer.Option(5, help="Frames of context of the learned drop (odd)."),
-    per_task: bool = typer.Option(True, "--per-task/--shared", help="One aligner per task, or one shared by all tasks."),
+    size: int = _ALIGN_SIZE, dim: int = _ALIGN_DIM,
+    temperature: float = _ALIGN_TEMPERATURE, mixture: int = _ALIGN_MIXTURE, window: int = _ALIGN_WINDOW,
+    per_task: bool = _ALIGN_PER_TASK,
     seed: int = typer.Option(0, help="Seed of training and warps."),
     task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Only these tasks (repeat). Default: all."),
     as_json: bool = typer.Option(False, "--json", help="Print the full JSON report."),

@@ -57,7 +57,7 @@ class StoreFrames:
 
     def __init__(self, path: str, episodes: list[int], key: str = "rgb", in_memory: bool = True,
                  need_actions: bool = True):
-        self.path, self.key, self.in_memory = str(path), key, in_memory
+        self.path, self.key = str(path), key
         with EpisodeStore.open(path) as store:
             if key not in store.keys:
                 raise DataError(f"store {path} has no data array {key!r}; keys: {', '.join(store.keys)}")
@@ -88,7 +88,7 @@ class StoreFrames:
 
     def rows(self, k: str, episode: int, start: int, stop: int) -> np.ndarray:
         """Rows [start, stop) of episode number `episode` (position in `episodes`) of array `k`."""
-        if self._mem is not None:
+        if self._mem is not None and k in self._mem:
             o = self.offsets[episode]
             return self._mem[k][o + start:o + stop]
         if self._store is None:
@@ -97,9 +97,15 @@ class StoreFrames:
         return self._store.frames(k, g + start, g + stop)
 
     def all_rows(self, k: str) -> np.ndarray:
-        if self._mem is not None:
+        if self._mem is not None and k in self._mem:
             return self._mem[k]
         return np.concatenate([self.rows(k, i, 0, n) for i, (_, n) in enumerate(self.segments)])
+
+    def release(self, k: str) -> None:
+        """Drop array `k` from RAM (e.g. frames once their latents are cached); later reads of it go
+        to the store."""
+        if self._mem is not None:
+            self._mem.pop(k, None)
 
     def windows(self, length: int) -> np.ndarray:
         """(W, 2) (episode position, start) of every window of `length` frames inside one episode."""

@@ -9,6 +9,7 @@ Pixels are normalised with the ImageNet mean / std, as in V-JEPA.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from demojepa.config import EncoderConfig
@@ -71,6 +72,12 @@ class VisionTransformer(nn.Module):
             x = blk(x, pos)
         return self.norm(x)
 
+    def latents(self, rgb: torch.Tensor) -> torch.Tensor:
+        """z_t = LN(E(o_t)): the layer-normed per-frame latents every later stage works in (world-model
+        inputs and targets, Dreamer goals, planning). (B, T, H, W, 3) uint8 -> (B, T, N, D)."""
+        z = self.encode_frames(rgb)
+        return F.layer_norm(z, (z.shape[-1],))
+
     def encode_frames(self, rgb: torch.Tensor) -> torch.Tensor:
         """uint8 frames (B, T, H, W, 3) -> per-frame latents z (B, T, (H/p)^2, D), each frame encoded alone."""
         B, T, H, W, _ = rgb.shape
@@ -82,13 +89,14 @@ class VisionTransformer(nn.Module):
 
 def encode_in_batches(encoder: VisionTransformer, rgb, batch: int = 64, device="cpu",
                       progress=None) -> torch.Tensor:
-    """Encode many frames (N, H, W, 3) uint8 (numpy or tensor) -> (N, tokens, D) float32 on the CPU."""
+    """`encoder.latents` of many frames (N, H, W, 3) uint8 (numpy or tensor) -> (N, tokens, D) float32
+    on the CPU."""
     out = []
     encoder.eval()
     with torch.inference_mode():
         for i in range(0, len(rgb), batch):
             x = torch.as_tensor(rgb[i:i + batch]).to(device)
-            out.append(encoder.encode_frames(x.unsqueeze(1))[:, 0].float().cpu())
+            out.append(encoder.latents(x.unsqueeze(1))[:, 0].float().cpu())
             if progress:
                 progress(min(i + batch, len(rgb)), len(rgb))
     return torch.cat(out) if out else torch.empty(0)

@@ -56,9 +56,9 @@ def vjepa2_config(sd: dict[str, torch.Tensor], img_size: int, heads: int | None)
                          depth=depth, heads=heads, mlp_ratio=hidden / dim)
 
 
-def load_vjepa2(path: str | Path, img_size: int, heads: int | None = None,
-                key: str = "target_encoder") -> VisionTransformer:
-    """A V-JEPA 2 ViT from a local checkpoint file (the target encoder by default, else `encoder`)."""
+def read_vjepa2(path: str | Path, key: str = "target_encoder") -> dict[str, torch.Tensor]:
+    """The ViT state dict of a local V-JEPA 2 checkpoint file (the target encoder by default, else
+    `encoder`, else a bare state dict), prefixes stripped."""
     try:
         ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - report any unreadable file the same way
@@ -70,18 +70,20 @@ def load_vjepa2(path: str | Path, img_size: int, heads: int | None = None,
         sd = ckpt if "patch_embed.proj.weight" in _strip(ckpt) else None
     if sd is None:
         raise CheckpointError(f"{path}: no {key!r} or 'encoder' state dict (keys: {sorted(ckpt)[:6]})")
-    sd = _strip(sd)
+    return _strip(sd)
+
+
+def vjepa2_encoder(sd: dict[str, torch.Tensor], img_size: int, heads: int | None = None,
+                   where: str = "V-JEPA 2 checkpoint") -> VisionTransformer:
     model = VisionTransformer(vjepa2_config(sd, img_size, heads))
-    load_state_strict(model, sd, f"V-JEPA 2 checkpoint {path}")
+    load_state_strict(model, sd, where)
     return model
 
 
-def _heads_for(path: Path, hint: EncoderConfig) -> int | None:
-    """The hint's head count if the file's width is the hint's width, else None (width / 64)."""
-    ckpt = torch.load(str(path), map_location="meta", weights_only=True)
-    sd = _strip(ckpt.get("target_encoder") or ckpt.get("encoder") or ckpt) if isinstance(ckpt, dict) else {}
-    w = sd.get("patch_embed.proj.weight")
-    return hint.heads if w is not None and w.shape[0] == hint.embed_dim else None
+def load_vjepa2(path: str | Path, img_size: int, heads: int | None = None,
+                key: str = "target_encoder") -> VisionTransformer:
+    """A V-JEPA 2 ViT from a local checkpoint file."""
+    return vjepa2_encoder(read_vjepa2(path, key), img_size, heads, f"V-JEPA 2 checkpoint {path}")
 
 
 def save_vjepa2(encoder: VisionTransformer, path: str | Path) -> None:
@@ -100,7 +102,10 @@ def load_encoder(spec: str | Path, hint: EncoderConfig | None = None) -> tuple[V
             raise CheckpointError(f"no V-JEPA 2 checkpoint at {p}")
         if hint is None:
             raise CheckpointError("loading V-JEPA 2 weights needs the config's encoder section (img_size, heads)")
-        enc = load_vjepa2(p, hint.img_size, _heads_for(p, hint))
+        sd = read_vjepa2(p)
+        width = sd["patch_embed.proj.weight"].shape[0] if "patch_embed.proj.weight" in sd else None
+        enc = vjepa2_encoder(sd, hint.img_size, hint.heads if width == hint.embed_dim else None,
+                             f"V-JEPA 2 checkpoint {p}")
         info = {"kind": "encoder", "source": "vjepa2", "path": str(p), "encoder": enc.cfg.model_dump(mode="json")}
     else:
         tensors, meta = load_model(p, "encoder")

@@ -20,8 +20,11 @@ from pathlib import Path
 
 import torch
 
-from demojepa.config import SplitConfig, config_from_dict
+from torch.utils.data import default_collate
+
+from demojepa.config import config_from_dict
 from demojepa.data import DataError
+from demojepa.evaluate.world_model import same_path
 from demojepa.train.stage1 import load_stage1, pair_latents
 
 
@@ -30,12 +33,11 @@ def eval_predictor(checkpoint: str | Path, pairs: str, *, device: torch.device |
     encoder, predictor, meta = load_stage1(checkpoint, device)
     cfg = config_from_dict(meta["config"], f"{checkpoint} (its config)")
     latents = pair_latents(pairs, encoder, cfg, device)
-    same = Path(pairs).resolve() == Path(meta["pairs"]).resolve()
+    same = same_path(pairs, meta["pairs"])
     ids = meta["pairs_split"]["val"] if same else list(range(len(latents.pairs)))
     if not ids:
         raise DataError("no held-out pairs (the run's validation split is empty); evaluate on another pairs store")
-    split = SplitConfig(**{k: tuple(v) for k, v in meta["split"].items()})
-    n = meta["stage1"]["n"]
+    split, n = cfg.split, cfg.stage1.n
     sums: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     with torch.inference_mode():
         for p in ids:
@@ -43,29 +45,27 @@ def eval_predictor(checkpoint: str | Path, pairs: str, *, device: torch.device |
             ds = latents.windows([p], n, 0)
             if not len(ds):
                 continue
-            b = [ds[i] for i in range(len(ds))]
-            z_t = torch.stack([x["z_t"] for x in b]).to(device)
-            z_s = torch.stack([x["z_s"] for x in b]).to(device)
-            z_sn = torch.stack([x["z_sn"] for x in b]).to(device)
-            goal = torch.stack([x["goal"] for x in b]).to(device)
-            z_goal = predictor(z_t, z_s, z_sn)
+            b = {k: v.to(device) for k, v in default_collate([ds[i] for i in range(len(ds))]).items()}
+            z_t, z_sn, goal = b["z_t"], b["z_sn"], b["goal"]
+            z_goal = predictor(z_t, b["z_s"], z_sn)
             episode = latents.h_t[t0:t0 + len(fm)].to(device)                 # (L, N, D)
-            truth = torch.tensor([x["k"] + n for x in b], device=device)
+            truth = b["k"] + n
 
             def nearest(q):
                 d = ((q[:, None] - episode[None]) ** 2).mean(dim=(-2, -1))     # (K, L)
                 return d.argmin(dim=1)
 
+            found = nearest(z_goal)
             rows = {"goal_mse": ((z_goal - goal) ** 2).mean(dim=(1, 2)),
                     "naive_mse": ((z_sn - goal) ** 2).mean(dim=(1, 2)),
                     "copy_current_mse": ((z_t - goal) ** 2).mean(dim=(1, 2)),
-                    "retrieval_at_1": (nearest(z_goal) == truth).float(),
-                    "retrieval_within_1": ((nearest(z_goal) - truth).abs() <= 1).float(),
+                    "retrieval_at_1": (found == truth).float(),
+                    "retrieval_within_1": ((found - truth).abs() <= 1).float(),
                     "naive_retrieval_at_1": (nearest(z_sn) == truth).float()}
             for suite in (split.suite(latents.tasks[p]), "all"):
                 for k, v in rows.items():
                     sums[suite][k] += float(v.sum())
-                sums[suite]["samples"] += len(b)
+                sums[suite]["samples"] += len(truth)
                 sums[suite]["pairs"] += 1
     report = {}
     for suite, s in sums.items():

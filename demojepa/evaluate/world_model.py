@@ -26,7 +26,7 @@ from demojepa.world_model import energy
 from pipelines.store import EpisodeStore
 
 
-def _same_store(a: str, b: str) -> bool:
+def same_path(a: str | Path, b: str | Path) -> bool:
     try:
         return Path(a).resolve() == Path(b).resolve()
     except OSError:
@@ -43,7 +43,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
         n_eps = s.n_episodes
     if meta.get("robot") and robot != meta["robot"]:
         raise DataError(f"the world model was trained on a {meta['robot']} store; {store} is a {robot} store")
-    held_out = "validation split" if _same_store(store, meta["store"]) else "all episodes"
+    held_out = "validation split" if same_path(store, meta["store"]) else "all episodes"
     episodes = meta["split"]["val"] if held_out == "validation split" else list(range(n_eps))
     if not episodes:
         raise DataError("no held-out episodes: the run's validation split is empty (data.val_fraction = 0); "
@@ -69,7 +69,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             r = torch.as_tensor(rows[i:i + 32])
             idx = r[:, None] + torch.arange(steps + 1)[None]
             hw, sw, aw = h[idx].to(device), states[idx].to(device), actions[idx].to(device)
-            pred = torch.stack([wm.rollout(hw[b, 0], sw[b, 0], aw[b:b + 1, :steps])[0] for b in range(len(r))])
+            pred = wm.rollout(hw[:, 0], sw[:, 0], aw[:, :steps])             # every window at once
             err += (pred - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
             copy += (hw[:, :1] - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
             if progress:

@@ -21,11 +21,13 @@ from __future__ import annotations
 import csv
 import math
 import os
+import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -94,10 +96,6 @@ def _distributed() -> tuple[int, int]:
 
 def seed_everything(seed: int) -> None:
     """Seed torch, numpy and Python before models are built (fixed initialisation)."""
-    import random
-
-    import numpy as np
-
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
@@ -145,10 +143,7 @@ class _Logs:
             self.path.unlink()
         if rows:
             self.fields = list(rows[0])
-            with self.path.open("w", newline="") as f:
-                w = csv.DictWriter(f, self.fields)
-                w.writeheader()
-                w.writerows(rows)
+            self._rewrite(rows)
         try:
             from torch.utils.tensorboard import SummaryWriter
             self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=(resumed_step + 1) if resumed_step else None)
@@ -161,16 +156,11 @@ class _Logs:
         if self.fields is None:
             self.fields = list(row)
         new_fields = [k for k in row if k not in self.fields]
-        if new_fields and self.path.exists():      # e.g. the first validation row: widen the header
-            with self.path.open() as f:
-                old = list(csv.DictReader(f))
+        if new_fields:
             self.fields += new_fields
-            with self.path.open("w", newline="") as f:
-                w = csv.DictWriter(f, self.fields)
-                w.writeheader()
-                w.writerows(old)
-        elif new_fields:
-            self.fields += new_fields
+            if self.path.exists():                 # e.g. the first validation row: widen the header
+                with self.path.open() as f:
+                    self._rewrite(list(csv.DictReader(f)))
         new = not self.path.exists()
         with self.path.open("a", newline="") as f:
             w = csv.DictWriter(f, self.fields)
@@ -181,6 +171,12 @@ class _Logs:
             for k, v in row.items():
                 if k not in ("step", "epoch") and isinstance(v, (int, float)):
                     self.tb.add_scalar(k, v, row["step"])
+
+    def _rewrite(self, rows: list[dict]) -> None:
+        with self.path.open("w", newline="") as f:
+            w = csv.DictWriter(f, self.fields)
+            w.writeheader()
+            w.writerows(rows)
 
     def close(self) -> None:
         if self.tb is not None:

@@ -15,7 +15,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 
 from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig, WorldModelConfig
@@ -28,17 +27,9 @@ from demojepa.world_model import WorldModel
 from pipelines.store import EpisodeStore
 
 
-def targets(encoder: VisionTransformer, rgb: torch.Tensor) -> torch.Tensor:
-    """h = LN(E(o)) per frame: (B, T, H, W, 3) uint8 -> (B, T, N, D)."""
-    with torch.no_grad():
-        z = encoder.encode_frames(rgb)
-    return F.layer_norm(z, (z.shape[-1],))
-
-
 def encode_source(encoder: VisionTransformer, source: StoreFrames, device, progress=None) -> torch.Tensor:
-    """Layer-normed latents of every row of `source`, in order, on the CPU."""
-    z = encode_in_batches(encoder.to(device), source.all_rows(source.key), device=device, progress=progress)
-    return F.layer_norm(z, (z.shape[-1],))
+    """Latents h = LN(E(o)) of every row of `source`, in order, on the CPU."""
+    return encode_in_batches(encoder.to(device), source.all_rows(source.key), device=device, progress=progress)
 
 
 class Stage0Objective:
@@ -49,7 +40,10 @@ class Stage0Objective:
         return list(self.module.parameters())
 
     def _h(self, batch):
-        return batch["h"] if "h" in batch else targets(self.encoder, batch["rgb"])
+        if "h" in batch:
+            return batch["h"]
+        with torch.no_grad():
+            return self.encoder.latents(batch["rgb"])
 
     def _losses(self, h, batch):
         c = self.cfg.stage0
@@ -84,9 +78,11 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
     wm = WorldModel(cfg.world_model, enc_cfg)
     wm.set_normalisation(torch.from_numpy(train.all_rows("state")), torch.from_numpy(train.all_rows("action")))
     encoder.to(device)
-    if cfg.stage0.cache_latents:
+    if cfg.stage0.cache_latents:   # frames are not read again: keep only their latents in RAM
         ds = WindowDataset(train, cfg.stage0.frames, encode_source(encoder, train, device, encode_progress))
         vds = WindowDataset(val, cfg.stage0.frames, encode_source(encoder, val, device)) if val else None
+        for source in (train, val) if val else (train,):
+            source.release(cfg.data.key)
     else:
         ds = WindowDataset(train, cfg.stage0.frames)
         vds = WindowDataset(val, cfg.stage0.frames) if val else None
