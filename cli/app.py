@@ -775,6 +775,65 @@ def eval_world_model_cmd(
               f"of {a['comparisons']} comparisons ({result['windows']} held-out windows, {result['held_out']})")
 
 
+@eval_app.command("imitate")
+def eval_imitate_cmd(
+    world_model: Path = typer.Option(..., "--world-model", "--checkpoint", help="World model: a stage-2 run "
+                                     "(it also holds the predictor) or a stage-0 run."),
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store of source prompts and target scenes (held-out "
+                               "scenes of the world model's split are used)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Results, videos and the resumable rollout log."),
+    method: list[str] = typer.Option(["demojepa", "naive", "oracle"], "--method", "-m",
+                                     help="Goal source(s): demojepa, demojepa-meanpool, naive, oracle, random."),
+    suite: str = typer.Option("all", help="grounding | bridging | zeroshot | all (by the predictor's task split)."),
+    episodes: int = typer.Option(5, "--episodes", "-n", help="Held-out scenes per task."),
+    workers: int = typer.Option(1, "--workers", "-w", help="Rollouts in parallel (processes, one thread each)."),
+    predictor: Optional[Path] = typer.Option(None, help="Dreamer Predictor run (stage 1 or 2) for `demojepa`; "
+                                          "default: the --world-model run when it is a stage-2 run."),
+    meanpool: Optional[Path] = typer.Option(None, help="Mean-pool-fusion predictor run for `demojepa-meanpool`."),
+    task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (default: every task of the suite)."),
+    videos: int = typer.Option(1, help="Scenes per task and method that get a video (source | target)."),
+    config: str = typer.Option("tiny", help="Preset or YAML whose `plan` (CEM) and `imitate` sections apply."),
+    overrides: list[str] = typer.Option([], "--set", help="Override a field: --set plan.samples=200."),
+    seed: int = typer.Option(0),
+    as_json: bool = typer.Option(False, "--json", help="Print the JSON summary."),
+):
+    """Closed-loop one-shot imitation (Algorithms 1 and 3): for each held-out scene the source arm's
+    video is the prompt, the target arm starts at home in the same scene and plans with CEM in the
+    world model toward each goal, advancing through the demo when the goal is reached. Writes
+    per-task success rates and suite averages (markdown, CSV, JSON), a bar plot and videos; an
+    interrupted run resumes."""
+    from demojepa.checkpoint import CheckpointError, resolve_model
+    from demojepa.data import DataError
+    from demojepa.evaluate.imitation import eval_imitation
+    from pipelines.store import StoreError
+
+    cfg = _model_config(config, overrides)
+    if predictor is None and any(m == "demojepa" for m in method):
+        try:
+            resolve_model(world_model, "dreamer")
+            predictor = world_model
+        except (CheckpointError, OSError, ValueError):
+            pass
+    try:
+        with _progress("eval imitate") as bar:
+            job = bar.add_task("rollouts", total=None)
+
+            def progress(ev):
+                bar.update(job, completed=ev["done"], total=ev["total"],
+                           description=f"{ev['success']}/{ev['done']} succeeded")
+
+            result = eval_imitation(str(world_model), str(pairs), out_dir, cfg, methods=list(method), suite=suite,
+                                    episodes=episodes, workers=workers, predictor=predictor and str(predictor),
+                                    meanpool=meanpool and str(meanpool), tasks=list(task) or None, videos=videos,
+                                    seed=seed, progress=progress)
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    out.print((out_dir / "results.md").read_text())
+    out.print(f"results, plot and videos in {out_dir}")
+
+
 # ---------------------------------------------------------------------- quick start
 @app.command()
 def quickstart(
@@ -783,19 +842,25 @@ def quickstart(
     workers: int = typer.Option(2, help="Worker processes."),
     source: str = typer.Option("sawyer", help="Arm that replays the Panda episodes (cross-embodiment pairs)."),
     train: bool = typer.Option(True, "--train/--no-train", help="Also train the tiny encoder, world model, "
-                               "Dreamer Predictor and co-training on these stores and evaluate them (a few "
-                               "minutes on a CPU)."),
+                               "Dreamer Predictor and co-training on these stores, evaluate them, and run "
+                               "closed-loop imitation on the held-out scenes (about 15 minutes on 2 cores)."),
+    align: bool = typer.Option(True, "--align/--no-align", help="Also record independent (timing-randomised) "
+                               "UR5e demos and pair them with the Panda's by GTCC alignment."),
 ):
-    """Run the main job on small built-in defaults: a small Panda dataset of three tasks, its replay on
-    a Sawyer (source store + exact pairs), videos (each episode; each pair side by side), then the
-    `tiny` JEPA encoder, world model (stage 0), Dreamer Predictor (stage 1) and co-training (stage 2)
-    trained on those stores and evaluated."""
+    """Run the whole pipeline on small built-in defaults: a small Panda dataset of three tasks, its
+    replay on a Sawyer (source store + exact pairs), independent UR5e demos aligned to it (GTCC),
+    videos, the `tiny` JEPA encoder, world model (stage 0), Dreamer Predictor (stage 1) and
+    co-training (stage 2), their evaluations, and closed-loop imitation of the Sawyer's videos by
+    the Panda (`demojepa`, `naive`, `oracle` goals). Everything ends up in OUT/report.md."""
     from pipelines.generate import GenerateConfig, generate
     from pipelines.pairs import open_pairs
     from pipelines.retarget.stage import RetargetConfig, retarget
     from pipelines.store import EpisodeStore
     from pipelines.video import contact_sheet, side_by_side, write_mp4
 
+    import time
+
+    t_start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks_ = ["pick_and_lift", "push_button", "close_drawer"]
     cfg = GenerateConfig(robot="panda", tasks=tasks_, episodes=episodes)
@@ -826,10 +891,31 @@ def quickstart(
                             "png": str(contact_sheet(f"{stem}.png", frames))})
     result = {"generate": summary.to_dict(), "store": s.summary(), "retarget": rt.to_dict(),
               "videos": videos, "pair_videos": pair_videos}
+    if align:
+        result["align"] = _quickstart_align(out_dir, str(store_path), tasks_, episodes, workers)
     if train:
         result["training"] = _quickstart_training(out_dir, str(store_path), str(pairs_path))
+        result["imitation"] = _quickstart_imitation(out_dir, str(pairs_path), workers)
+    result["wall_s"] = time.perf_counter() - t_start
     (out_dir / "summary.json").write_text(json.dumps(result, indent=2, default=_json_default))
+    (out_dir / "report.md").write_text(_quickstart_report(out_dir, result))
     emit_json(result)
+
+
+def _quickstart_align(out_dir: Path, store: str, tasks_: list[str], episodes: int, workers: int) -> dict:
+    """Independent UR5e demos of the same tasks (other seeds, timing randomised: speed and pauses),
+    paired with the Panda's episodes by a GTCC aligner trained on both (a short run: 300 steps)."""
+    from alignment.stage import align_stores
+    from pipelines.generate import GenerateConfig, generate
+
+    ur5e = out_dir / "ur5e.zarr"
+    cfg = GenerateConfig(robot="ur5e", tasks=tasks_, episodes=episodes, seed0=1000, timing_random=True)
+    with _progress("quickstart") as bar:
+        job = bar.add_task("ur5e episodes (independent)", total=episodes * len(tasks_))
+        gen = generate(cfg, str(ur5e), workers=workers, progress=lambda ev: bar.update(job, completed=ev["written"]))
+        on_event = _training_progress(bar, 300, "gtcc align")
+        aligned = align_stores(str(ur5e), store, str(out_dir / "ur5e_gtcc_pairs.zarr"), steps=300, progress=on_event)
+    return {"generate": gen.to_dict(), "align": aligned}
 
 
 def _quickstart_training(out_dir: Path, store: str, pairs: str) -> dict:
@@ -858,6 +944,60 @@ def _quickstart_training(out_dir: Path, store: str, pairs: str) -> dict:
             "eval_predictor": eval_predictor(str(s1_dir), pairs),
             "note": "a smoke run: six episodes are too few for a world model that beats copy-last "
                     "(ratio < 1); see the README's stage-0 recipe for one that does"}
+
+
+def _quickstart_imitation(out_dir: Path, pairs: str, workers: int) -> dict:
+    """Closed-loop imitation of the held-out scenes' Sawyer videos by the Panda with the stage-2
+    models (`tiny` plan / imitate settings, step limit 1.5 x the demo)."""
+    from demojepa.config import load_config
+    from demojepa.evaluate.imitation import eval_imitation
+
+    cfg = load_config("tiny", {"imitate.max_steps_factor": 1.5})
+    s2 = str(out_dir / "stage2")
+    with _progress("quickstart") as bar:
+        job = bar.add_task("imitation rollouts", total=None)
+        return eval_imitation(s2, pairs, out_dir / "imitate", cfg, methods=["demojepa", "naive", "oracle"],
+                              episodes=1, workers=workers, predictor=s2, videos=1,
+                              progress=lambda ev: bar.update(job, completed=ev["done"], total=ev["total"],
+                                                             description=f"{ev['success']}/{ev['done']} succeeded"))
+
+
+def _quickstart_report(out_dir: Path, r: dict) -> str:
+    """OUT/report.md: what was made, the figures, links to the plot and videos (paths relative to OUT)."""
+    rel = lambda p: os.path.relpath(p, out_dir)  # noqa: E731
+    g, rt = r["generate"], r["retarget"]
+    lines = ["# demo-jepa quick start", "",
+             f"Wall time: {r['wall_s'] / 60:.1f} min. Everything here was generated and trained by this run "
+             "(`summary.json` holds every figure).", "", "## Data", "",
+             f"- Panda demos: {json.dumps(g.get('written'))} (`panda.zarr`)",
+             f"- Sawyer replays (exact pairs): {rt.get('paired', rt.get('written'))} (`sawyer_pairs.zarr`)"]
+    if "align" in r:
+        a = r["align"]["align"]
+        lines.append(f"- Independent UR5e demos aligned by GTCC: {a['pairs_written']} pairs, mean confidence "
+                     f"{json.dumps({k: round(v, 2) for k, v in a['mean_confidence'].items()})} (`ur5e_gtcc_pairs.zarr`)")
+    lines += ["", "Pair videos (source | target): " + ", ".join(f"[{Path(v['mp4']).name}]({rel(v['mp4'])})"
+                                                               for v in r["pair_videos"][:3])]
+    if "training" in r:
+        t = r["training"]
+        lines += ["", "## Training (tiny preset, shortened)", "", "| stage | steps | final loss | validation |",
+                  "| --- | --- | --- | --- |"]
+        for k in ("encoder", "stage0", "stage1", "stage2"):
+            f = t[k]
+            lines.append(f"| {k} | {f.get('steps')} | {f.get('final_loss', float('nan')):.4f} | "
+                         f"{json.dumps({a: round(b, 4) for a, b in (f.get('validation') or {}).items()})} |")
+        wm = t["eval_world_model"]["rollout"]
+        lines += ["", "World model vs copy-last (L1 ratio, held-out): " +
+                  ", ".join(f"{x['step']}-step {x['ratio']:.2f}" for x in wm), "", t["note"]]
+    if "imitation" in r:
+        im = r["imitation"]
+        lines += ["", "## Closed-loop imitation (Sawyer video -> Panda)", "",
+                  (out_dir / "imitate" / "results.md").read_text(), "![success rates](imitate/success.png)", "",
+                  "Sanity checks: " + json.dumps(im["sanity"]), "", "Failure reasons: " + json.dumps(im["reasons"]),
+                  "", "Videos (source goal frame | target execution): " +
+                  ", ".join(f"[{rel(v)}]({rel(v)})" for v in im["videos"]),
+                  "", "These are six-episode smoke-scale models: expect zeros. The README's \"Measured\" section "
+                  "has the larger runs."]
+    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------- helpers

@@ -197,6 +197,63 @@ class Stage2Config(_Strict):
         return self
 
 
+class PlanConfig(_Strict):
+    """CEM over action sequences `a_{t:t+H-1}` (Algorithm 1). Actions are the 7-D V-JEPA 2-AC deltas of
+    one recorded frame (m, rad, gripper fraction). Every iteration samples `samples` sequences from
+    N(M, diag(S^2)), projects them into the bounds, rolls all of them out in one batched world-model
+    call, keeps the `elites` of lowest energy `distance(z_{t+H}, goal)` and moves M, S toward the
+    elites' mean and std with momentum `momentum` (M <- beta M + (1 - beta) M_elite)."""
+
+    horizon: int = 2                # H, recorded frames planned ahead (= stage1.n: the goal is n frames ahead)
+    samples: int = 64               # N
+    elites: int = 8                 # K
+    iterations: int = 3             # L
+    momentum: float = 0.1           # beta
+    distance: Literal["l1", "l2"] = "l1"   # d(z_pred, goal): mean |.| (paper, V-JEPA 2-AC) or mean (.)^2
+    init_std: tuple[float, float, float, float, float, float, float] = (0.02, 0.02, 0.02, 0.05, 0.05, 0.05, 0.3)
+    min_std: float = 1e-4           # floor on S so that the search never collapses to a point
+    max_translation: float = 0.05   # m per frame, bound on |dxyz| (99 % of recorded Panda steps: 0.053)
+    max_rotation: float = 0.2       # rad per frame, bound on each |drpy| component
+    gripper_range: tuple[float, float] = (-1.0, 1.0)   # bounds on dgripper
+    freeze_rotation: bool = True    # plan translation and gripper only (V-JEPA 2-AC)
+    warm_start: bool = False        # start M from the previous plan shifted by one step (MPC), not from 0
+
+    @model_validator(mode="after")
+    def _check(self):
+        if min(self.horizon, self.samples, self.elites, self.iterations) < 1:
+            raise ValueError("horizon, samples, elites and iterations must be >= 1")
+        if self.elites > self.samples:
+            raise ValueError(f"elites ({self.elites}) must be <= samples ({self.samples})")
+        if not 0 <= self.momentum < 1:
+            raise ValueError("momentum must be in [0, 1)")
+        if min(self.init_std) < 0 or self.min_std < 0 or self.max_translation <= 0 or self.max_rotation < 0:
+            raise ValueError("init_std, min_std, max_rotation must be >= 0 and max_translation > 0")
+        if not self.gripper_range[0] <= 0 <= self.gripper_range[1]:
+            raise ValueError("gripper_range must contain 0")
+        return self
+
+
+class ImitateConfig(_Strict):
+    """The closed loop of Algorithm 3: plan toward the goal of the source pair (o^s_i, o^s_{i+Delta}),
+    execute the first action for one recorded-frame period, and advance i only when
+    d(z^t_next, goal) < epsilon (adaptive goal updating). Delta is the predictor's `stage1.n`."""
+
+    epsilon: float = 0.06           # on the mean-L1 latent distance (README: how it was calibrated)
+    patience: int = 0               # advance anyway after this many steps on one goal (0 = never: the paper)
+    max_steps_factor: float = 2.0   # step limit = factor x source demo length
+    max_steps: int = 0              # absolute step limit (0 = use the factor)
+    grip_threshold: float = 0.3     # a planned dgripper above +t closes the gripper, below -t opens it
+    lead: int = 1                   # control ticks the IK target runs ahead of the servos (their lag)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.epsilon <= 0 or self.patience < 0 or self.max_steps < 0 or self.max_steps_factor <= 0:
+            raise ValueError("need epsilon > 0, patience >= 0, max_steps >= 0, max_steps_factor > 0")
+        if not 0 < self.grip_threshold < 1:
+            raise ValueError("grip_threshold must be in (0, 1)")
+        return self
+
+
 # The paper's simulation split (Table "main results"): grounding = both stages, bridging = stage I only,
 # zero-shot = neither (also every task not named here: lift, stack, door).
 PAPER_GROUNDING = ("basketball_in_hoop", "change_channel", "close_box")
@@ -260,6 +317,8 @@ class DemoJepaConfig(_Strict):
     stage1: Stage1Config = Stage1Config()
     stage2: Stage2Config = Stage2Config()
     split: SplitConfig = SplitConfig()
+    plan: PlanConfig = PlanConfig()
+    imitate: ImitateConfig = ImitateConfig()
     data: DataConfig = DataConfig()
     run: RunConfig = RunConfig()
 

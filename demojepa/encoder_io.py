@@ -133,3 +133,9 @@ def load_with_encoder(path: str | Path, kind: str, build: Callable[[dict, Encode
     load_state_strict(model, tensors, f"{kind} {path}")
     model.eval().requires_grad_(False)
     return encoder.to(device), model.to(device), meta
+
+
+def same_weights(a: nn.Module, b: nn.Module) -> bool:
+    """Whether two modules hold identical parameters and buffers (e.g. the encoders of two runs)."""
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)

@@ -16,33 +16,11 @@ from demojepa.train.stage0 import load_stage0, train_stage0
 from demojepa.train.stage1 import Stage1Objective, load_stage1, train_stage1
 from demojepa.train.stage2 import Stage2Objective, train_stage2
 from pipelines.pairs import PairsError
-
-SMALL = {"encoder.img_size": 64, "encoder.embed_dim": 48, "encoder.depth": 2, "encoder.heads": 4,
-         "world_model.dim": 48, "world_model.depth": 2, "world_model.heads": 4,
-         "pretrain.predictor_dim": 32, "pretrain.predictor_depth": 1,
-         "pretrain.optim.batch_size": 4, "pretrain.optim.total": 4, "pretrain.optim.warmup": 1,
-         "stage0.optim.batch_size": 8, "stage0.optim.total": 6, "stage0.optim.warmup": 1,
-         "dreamer.dim": 48, "dreamer.heads": 4, "dreamer.depth": 2,
-         "stage1.optim.batch_size": 8, "stage1.optim.total": 40, "stage1.optim.warmup": 2, "stage1.optim.lr": 2e-3,
-         "stage2.optim.batch_size": 8, "stage2.optim.total": 6, "stage2.optim.warmup": 1,
-         "run.log_every": 2, "run.ckpt_every": 20, "data.val_fraction": 0.34}
-
+from conftest import SMALL
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    from pipelines.camera import CameraSpec
-    from pipelines.generate import GenerateConfig, generate
-    from pipelines.retarget.stage import RetargetConfig, retarget
-    from demojepa.train.encoder import train_encoder
-
-    d = tmp_path_factory.mktemp("dreamer")
-    generate(GenerateConfig(robot="panda", tasks=["push_button", "pick_and_lift"], episodes=3,
-                            camera=CameraSpec(width=64, height=64)), str(d / "panda.zarr"))
-    retarget(RetargetConfig(source="sawyer"), str(d / "panda.zarr"), str(d / "sawyer.zarr"), str(d / "pairs.zarr"))
-    cfg = load_config("tiny", SMALL)
-    train_encoder(str(d / "panda.zarr"), cfg, d / "enc")
-    train_stage0(str(d / "panda.zarr"), cfg, d / "s0", d / "enc")
-    return d, cfg
+def runs(paired_runs):
+    return paired_runs
 
 
 def test_predictor_shapes_and_both_fusions():

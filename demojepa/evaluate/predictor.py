@@ -61,7 +61,11 @@ def eval_predictor(checkpoint: str | Path, pairs: str, *, device: torch.device |
                     "copy_current_mse": ((z_t - goal) ** 2).mean(dim=(1, 2)),
                     "retrieval_at_1": (found == truth).float(),
                     "retrieval_within_1": ((found - truth).abs() <= 1).float(),
-                    "naive_retrieval_at_1": (nearest(z_sn) == truth).float()}
+                    "naive_retrieval_at_1": (nearest(z_sn) == truth).float(),
+                    # the planner's distance (mean L1), the scale of `imitate.epsilon`
+                    "goal_l1": (z_goal - goal).abs().mean(dim=(1, 2)),
+                    "naive_l1": (z_sn - goal).abs().mean(dim=(1, 2)),
+                    "copy_current_l1": (z_t - goal).abs().mean(dim=(1, 2))}
             for suite in (split.suite(latents.tasks[p]), "all"):
                 for k, v in rows.items():
                     sums[suite][k] += float(v.sum())

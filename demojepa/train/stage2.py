@@ -19,6 +19,7 @@ import torch
 
 from demojepa.checkpoint import CheckpointError, save_model
 from demojepa.config import DemoJepaConfig
+from demojepa.encoder_io import same_weights
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
 from demojepa.train.stage0 import load_stage0
 from demojepa.train.stage1 import load_stage1, pair_latents, stage_windows
@@ -53,11 +54,6 @@ class Stage2Objective:
         return {k: float(v) for k, v in self._losses(batch).items()}
 
 
-def _same_encoder(a, b) -> bool:
-    sa, sb = a.state_dict(), b.state_dict()
-    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-
-
 def train_stage2(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, stage0: str | Path, stage1: str | Path, *,
                  max_steps: int | None = None, device: torch.device | None = None,
                  progress: Callable[[dict], None] | None = None,
@@ -66,7 +62,7 @@ def train_stage2(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, stag
     seed_everything(cfg.run.seed)
     encoder, wm, wm_meta = load_stage0(stage0, device)
     enc1, predictor, p_meta = load_stage1(stage1, device)
-    if not _same_encoder(encoder, enc1):
+    if not same_weights(encoder, enc1):
         raise CheckpointError(f"the stage-1 run {stage1} was trained on another encoder than the stage-0 run "
                               f"{stage0}; train stage 1 with --encoder {stage0}")
     if p_meta["stage1"]["n"] != cfg.stage1.n:

@@ -1,0 +1,110 @@
+"""CEM planning latency per action (Algorithm 1), with the batched rollout against a per-sample loop.
+
+    .venv/bin/python benchmarks/bench_cem.py --config tiny [--checkpoint runs/eval/s2] [--threads 2]
+
+For N in {50, 100, 200} samples and H in {1, 3}: the median wall time of one `CEMPlanner.plan` call
+(`--iterations` CEM iterations, one batched world-model rollout of all N sequences per iteration),
+over `--repeats` calls after a warm-up, i.e. the planning latency per executed action. In the same
+run, the same work with the N sequences rolled out one at a time (a Python loop over samples), and
+the speed-up of batching. Also the encoder cost per observed frame, and both models' parameter
+counts, to set beside V-JEPA 2-AC's ~16 s per action (ViT-g encoder ~1 B + 300 M predictor, GPU).
+Prints one JSON object. Models are freshly initialised unless --checkpoint is given (latency does
+not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+
+from demojepa.config import load_config
+from demojepa.encoder import VisionTransformer
+from demojepa.planning import CEMPlanner, distance
+from demojepa.world_model import WorldModel
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def looped_plan(planner: CEMPlanner, z_t, s_t, goal, gen) -> None:
+    """CEM with the same sampling and elite update, but every sequence rolled out on its own."""
+    cfg = planner.cfg
+    M, S = planner.initial_mean(), planner._init_std.expand(cfg.horizon, 7).clone()
+    with torch.inference_mode():
+        for _ in range(cfg.iterations):
+            cand = M + S * torch.randn(cfg.samples, cfg.horizon, 7, generator=gen)
+            e = torch.stack([distance(planner.world_model.rollout(z_t, s_t, a[None])[:, -1], goal, cfg.distance)[0]
+                             for a in cand])
+            el = cand[torch.topk(e, cfg.elites, largest=False).indices]
+            M = cfg.momentum * M + (1 - cfg.momentum) * el.mean(0)
+            S = cfg.momentum * S + (1 - cfg.momentum) * el.std(0, unbiased=False)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="tiny")
+    ap.add_argument("--checkpoint", default=None, help="a stage-0 / stage-2 run (default: fresh models)")
+    ap.add_argument("--iterations", type=int, default=None, help="CEM iterations (default: the config's)")
+    ap.add_argument("--samples", type=int, nargs="+", default=[50, 100, 200])
+    ap.add_argument("--horizons", type=int, nargs="+", default=[1, 3])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--loop-samples", type=int, default=50, help="N of the per-sample-loop comparison")
+    ap.add_argument("--threads", type=int, default=None)
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = load_config(args.config)
+    if args.checkpoint:
+        from demojepa.train.stage0 import load_stage0
+
+        encoder, wm, _ = load_stage0(args.checkpoint)
+    else:
+        torch.manual_seed(0)
+        encoder = VisionTransformer(cfg.encoder).eval()
+        wm = WorldModel(cfg.world_model, cfg.encoder).eval()
+    iters = args.iterations or cfg.plan.iterations
+    size = cfg.encoder.img_size
+    rgb = torch.randint(0, 255, (1, 1, size, size, 3), dtype=torch.uint8)
+    with torch.inference_mode():
+        z_t = encoder.latents(rgb)[0, 0]
+        goal = encoder.latents(torch.randint(0, 255, (1, 1, size, size, 3), dtype=torch.uint8))[0, 0]
+    s_t = torch.tensor([-0.1, 0.0, 1.0, 3.14, 0.0, 0.0, 0.0])
+    out = {"config": args.config, "threads": torch.get_num_threads(), "iterations": iters,
+           "elites_fraction": cfg.plan.elites / cfg.plan.samples, "tokens_per_frame": z_t.shape[0],
+           "encoder_params_M": sum(p.numel() for p in encoder.parameters()) / 1e6,
+           "world_model_params_M": sum(p.numel() for p in wm.parameters()) / 1e6}
+    with torch.inference_mode():
+        out["encode_ms_per_frame"] = 1e3 * median_time(lambda: encoder.latents(rgb), args.repeats)
+    rows = []
+    for H in args.horizons:
+        for N in args.samples:
+            pc = cfg.plan.model_copy(update={"samples": N, "horizon": H, "iterations": iters,
+                                             "elites": max(1, round(N * cfg.plan.elites / cfg.plan.samples))})
+            planner = CEMPlanner(pc, wm)
+            gen = torch.Generator().manual_seed(0)
+            row = {"samples": N, "horizon": H,
+                   "ms_per_action": 1e3 * median_time(lambda: planner.plan(z_t, s_t, goal, gen), args.repeats)}
+            if N == args.loop_samples:
+                loop_s = median_time(lambda: looped_plan(planner, z_t, s_t, goal, gen), max(1, args.repeats // 2))
+                row["ms_per_action_per_sample_loop"] = 1e3 * loop_s
+                row["batched_speedup"] = loop_s * 1e3 / row["ms_per_action"]
+            rows.append(row)
+    out["plans"] = rows
+    out["vjepa2_ac_reference"] = {"s_per_action": 16, "hardware": "one GPU", "note": "V-JEPA 2-AC: ViT-g encoder "
+                                  "(~1 B parameters) + ~300 M-parameter action-conditioned predictor"}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,447 @@
+"""`djepa eval imitate`: closed-loop one-shot imitation on held-out scenes, per suite and method.
+
+Scenes. The held-out scenes of the world model's run: the pairs whose target episode is in that
+run's validation split (whole scenes never trained on); with a pairs store of another target store,
+every pair. For each scene the prompt is the source arm's recording of it, the target arm starts at
+home in the same scene (same seed, same camera), success is the task's own check (`Task.success`).
+
+Suites follow the predictor's task split (`SplitConfig.suite`): grounding (stage I and II tasks),
+bridging (stage I only), zero-shot (neither). Suite averages are means of the per-task success rates
+(the shape of the paper's Tables 2 and 4).
+
+Outputs in `out/`: `rollouts.jsonl` (one line per finished rollout; a rerun skips the rollouts it
+holds, so an interrupted run resumes without duplicates), `results.{md,csv,json}`, `success.png`
+(bar plot), `videos/<method>/<task>_pair<k>.mp4` (source goal frame | target execution) and
+`run.json` (what the results depend on; a rerun with other settings is refused, naming them).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict
+from demojepa.imitate import GOALS, ImitationError, step_limit
+
+SUITES = ("grounding", "bridging", "zero_shot")
+SUITE_ALIASES = {"grounding": ("grounding",), "bridging": ("bridging",), "zeroshot": ("zero_shot",),
+                 "zero_shot": ("zero_shot",), "all": SUITES}
+PREDICTOR_FLAG = {"demojepa": "predictor", "demojepa-meanpool": "meanpool"}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One rollout: `method` on the scene of pair `pair`."""
+
+    method: str
+    pair: int
+    task: str
+    suite: str
+    variation: int
+    seed: int
+    source_episode: int
+    target_episode: int
+    video: bool
+
+    @property
+    def key(self) -> str:
+        return f"{self.method}/{self.pair}"
+
+
+@dataclass(frozen=True)
+class Context:
+    """What every worker needs to run a job (paths and plain data only: it is pickled)."""
+
+    world_model: str
+    predictor: str | None
+    meanpool: str | None
+    pairs: str
+    config: dict
+    delta: int
+    out: str
+    seed: int
+
+
+# ---------------------------------------------------------------------- inputs
+def suites_of(name: str) -> tuple[str, ...]:
+    if name not in SUITE_ALIASES:
+        raise ImitationError(f"unknown suite {name!r}; suites: grounding, bridging, zeroshot, all")
+    return SUITE_ALIASES[name]
+
+
+def check_methods(methods: list[str], predictor: str | None, meanpool: str | None) -> None:
+    for m in methods:
+        if m not in GOALS:
+            raise ImitationError(f"unknown method {m!r}; methods: {', '.join(GOALS)}")
+        flag = PREDICTOR_FLAG.get(m)
+        if flag and not {"predictor": predictor, "meanpool": meanpool}[flag]:
+            raise ImitationError(f"method {m!r} needs --{flag} (a stage-1 or stage-2 run with a "
+                                 f"{'conv3d' if flag == 'predictor' else 'meanpool'} Dreamer Predictor)")
+
+
+def load_models(ctx: Context, device=None) -> dict:
+    """Encoder, world model and predictors of the context; all must share one encoder (the goals
+    and the world model's latents must live in the same space)."""
+    import torch
+
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.encoder_io import same_weights
+    from demojepa.train.stage0 import load_stage0
+    from demojepa.train.stage1 import load_stage1
+
+    device = device or torch.device("cpu")
+    encoder, wm, wm_meta = load_stage0(ctx.world_model, device)
+    out = {"encoder": encoder, "world_model": wm, "wm_meta": wm_meta}
+    for name in ("predictor", "meanpool"):
+        path = getattr(ctx, name)
+        if path:
+            enc_p, pred, meta = load_stage1(path, device)
+            if not same_weights(encoder, enc_p):
+                raise CheckpointError(f"the {name} run {path} was trained on another encoder than the world "
+                                      f"model {ctx.world_model}; use the stage-0 run it was trained on (or a "
+                                      f"stage-2 run, which holds both)")
+            out[name], out[f"{name}_meta"] = pred, meta
+    return out
+
+
+def held_out_jobs(pairs_path: str, wm_meta: dict, split: SplitConfig, suites: tuple[str, ...], methods: list[str],
+                  episodes: int, tasks: list[str] | None, videos: int) -> list[Job]:
+    """Up to `episodes` held-out scenes per task of the chosen suites, every method on each."""
+    from demojepa.evaluate.world_model import same_path
+    from pipelines.pairs import open_pairs
+
+    pairs = open_pairs(pairs_path)
+    if pairs.target.attrs.get("robot") != wm_meta.get("robot"):
+        raise ImitationError(f"the world model drives a {wm_meta.get('robot')}; the pairs' target arm is "
+                             f"{pairs.target.attrs.get('robot')}")
+    meta = pairs.store.meta_table()
+    own_store = same_path(pairs.target.path, wm_meta["store"])
+    held = set(wm_meta["split"]["val"]) if own_store else set(range(pairs.target.n_episodes))
+    s_tasks = pairs.source.meta_table()["task"]
+    known = sorted(set(str(t) for t in meta["task"]))
+    for t in tasks or []:
+        if t not in known:
+            raise ImitationError(f"task {t!r} has no pairs in {pairs_path}; its tasks: {', '.join(known)}")
+    per_task: dict[str, list[int]] = defaultdict(list)
+    for p in range(pairs.n_pairs):
+        task = str(meta["task"][p])
+        if int(meta["target_episode"][p]) not in held or (tasks and task not in tasks):
+            continue
+        if split.suite(task) not in suites:
+            continue
+        if str(s_tasks[int(meta["source_episode"][p])]) != task:
+            raise ImitationError(f"pair {p}: its source demo is of task {s_tasks[int(meta['source_episode'][p])]!r} "
+                                 f"but the scene is {task!r}")
+        per_task[task].append(p)
+    if not per_task:
+        raise ImitationError(f"no held-out scene of suite(s) {list(suites)} in {pairs_path} "
+                             f"(tasks there: {', '.join(known)}; suites by the predictor's split)")
+    jobs = []
+    for task in sorted(per_task):
+        for n, p in enumerate(per_task[task][:episodes]):
+            for m in methods:
+                jobs.append(Job(m, p, task, split.suite(task), int(meta["variation"][p]), int(meta["seed"][p]),
+                                int(meta["source_episode"][p]), int(meta["target_episode"][p]), n < videos))
+    return jobs
+
+
+# ---------------------------------------------------------------------- a rollout (worker side)
+def _worker_state(ctx: Context) -> dict:
+    from pipelines.episode import SceneCache
+    from pipelines.pairs import open_pairs
+    from pipelines.workers import worker_cache
+
+    cache = worker_cache("imitation", dict)
+    key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.pairs)
+    if cache.get("key") != key:
+        cache.clear()
+        cache.update(key=key, models=load_models(ctx), pairs=open_pairs(ctx.pairs), scenes=SceneCache())
+    return cache
+
+
+def run_job(item: tuple[Context, Job]) -> dict:
+    """Worker entry point: one closed-loop rollout; returns its JSON record."""
+    import torch
+
+    from demojepa.imitate import (DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, imitate)
+    from demojepa.planning import CEMPlanner
+    from pipelines.camera import CameraSpec
+
+    ctx, job = item
+    if os.environ.get("DJEPA_WORKER") == "1":
+        torch.set_num_threads(1)
+    st = _worker_state(ctx)
+    cfg = config_from_dict(ctx.config)
+    models, pairs = st["models"], st["pairs"]
+    encoder, wm = models["encoder"], models["world_model"]
+    pair = pairs.pair(job.pair)
+    ss = pairs.source.episode_slice(job.source_episode)
+    src = pairs.source.frames("rgb", ss.start, ss.stop)
+    with torch.inference_mode():
+        z_s = encoder.latents(torch.from_numpy(src)[None])[0]
+    delta = ctx.delta
+    if job.method == "demojepa":
+        goals = DreamerGoals(models["predictor"], z_s, delta)
+    elif job.method == "demojepa-meanpool":
+        goals = DreamerGoals(models["meanpool"], z_s, delta)
+    elif job.method == "naive":
+        goals = NaiveGoals(z_s, delta)
+    elif job.method == "oracle":
+        ts = pairs.target.episode_slice(job.target_episode)
+        with torch.inference_mode():
+            z_o = encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
+        goals = OracleGoals(z_o, pair["frame_map"], delta)
+    else:
+        goals = RandomGoals()
+    t_attrs = pairs.target.attrs
+    arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]),
+                    camera=CameraSpec.from_attrs(t_attrs["camera"]),
+                    camera_jitter=float(t_attrs.get("config", {}).get("camera_jitter", 0.0)),
+                    cfg=cfg.imitate, cache=st["scenes"])
+
+    def encode(rgb):
+        with torch.inference_mode():
+            return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
+
+    planner = CEMPlanner(cfg.plan, wm)
+    rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, cfg.plan,
+                      seed=ctx.seed + job.pair)
+    record = {**asdict(job), **rollout.summary(), "log": [asdict(s) for s in rollout.log]}
+    if job.video and rollout.frames:
+        from pipelines.video import side_by_side, write_mp4
+
+        path = Path(ctx.out) / "videos" / job.method / f"{job.task}_pair{job.pair:04d}.mp4"
+        frames = side_by_side(src[np.asarray(rollout.shown)], np.stack(rollout.frames))
+        record["video"] = str(write_mp4(path, frames, fps=float(t_attrs["fps"])))
+    return record
+
+
+def _failed(item: tuple[Context, Job], reason: str) -> dict:
+    return {**asdict(item[1]), "success": False, "reason": reason, "steps": 0, "log": []}
+
+
+# ---------------------------------------------------------------------- the run
+def _identity(ctx: Context, jobs: list[Job]) -> dict:
+    return {"world_model": ctx.world_model, "predictor": ctx.predictor, "meanpool": ctx.meanpool,
+            "pairs": ctx.pairs, "plan": ctx.config["plan"], "imitate": ctx.config["imitate"],
+            "delta": ctx.delta, "seed": ctx.seed}
+
+
+def _read_done(path: Path) -> dict[str, dict]:
+    """Finished rollouts by key; a torn last line (a killed run) is ignored."""
+    done = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            done[f"{r['method']}/{r['pair']}"] = r
+    return done
+
+
+def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaConfig, *,
+                   methods: list[str], suite: str = "all", episodes: int = 5, workers: int = 1,
+                   predictor: str | None = None, meanpool: str | None = None, tasks: list[str] | None = None,
+                   videos: int = 1, seed: int = 0, progress: Callable[[dict], None] | None = None) -> dict:
+    """Run (or resume) the evaluation; returns the summary written to `out/results.json`."""
+    from demojepa.checkpoint import load_model
+    from pipelines.workers import OrderedPool
+
+    suites = suites_of(suite)
+    check_methods(methods, predictor, meanpool)
+    if episodes < 1:
+        raise ImitationError(f"episodes must be >= 1, got {episodes}")
+    _, wm_meta = load_model(world_model, "world_model")
+    pred_meta = load_model(predictor, "dreamer")[1] if predictor else (
+        load_model(meanpool, "dreamer")[1] if meanpool else None)
+    split = config_from_dict(pred_meta["config"]).split if pred_meta else cfg.split
+    delta = int(pred_meta["stage1"]["n"]) if pred_meta else cfg.stage1.n
+    if predictor and meanpool:
+        n_mp = int(load_model(meanpool, "dreamer")[1]["stage1"]["n"])
+        if n_mp != delta:
+            raise ImitationError(f"the predictors were trained with different n ({delta} and {n_mp})")
+    jobs = held_out_jobs(pairs, wm_meta, split, suites, methods, episodes, tasks, videos)
+    ctx = Context(str(world_model), predictor and str(predictor), meanpool and str(meanpool), str(pairs),
+                  cfg.to_dict(), delta, str(out), seed)
+    load_models(ctx)  # fail here, not in every worker, on mismatched stages
+    from pipelines.pairs import open_pairs
+
+    p = open_pairs(pairs)
+    for j in {j.pair: j for j in jobs}.values():  # the step limit must let every demo finish
+        ss = p.source.episode_slice(j.source_episode)
+        step_limit(ss.stop - ss.start, delta, cfg.imitate)
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ident = _identity(ctx, jobs)
+    run_file = out / "run.json"
+    if run_file.exists():
+        before = json.loads(run_file.read_text())
+        diff = sorted(k for k in set(before) | set(ident) if before.get(k) != ident.get(k))
+        if diff:
+            raise ImitationError(f"{out} holds an evaluation with other settings ({', '.join(diff)}); "
+                                 f"use another --out or delete it")
+    else:
+        run_file.write_text(json.dumps(ident, indent=2))
+    log_path = out / "rollouts.jsonl"
+    done = _read_done(log_path)
+    todo = [j for j in jobs if j.key not in done]
+    results = {j.key: done[j.key] for j in jobs if j.key in done}
+    if workers > 1:
+        os.environ["DJEPA_WORKER"] = "1"  # spawned workers inherit it: one thread each
+    pool = OrderedPool(run_job, _failed, workers=min(workers, max(1, len(todo))))
+    state = {"done": len(results), "total": len(jobs), "success": sum(r["success"] for r in results.values())}
+    if progress:
+        progress(dict(state))
+    try:
+        queue = list(todo)
+        with open(log_path, "a") as log:
+            while queue or pool.pending:
+                while queue and pool.in_flight < pool.capacity:
+                    pool.submit((ctx, queue.pop(0)))
+                for _, (_, job), record in pool.ready():
+                    results[job.key] = record
+                    log.write(json.dumps(record, default=float) + "\n")
+                    log.flush()
+                    os.fsync(log.fileno())
+                    state["done"] += 1
+                    state["success"] += bool(record["success"])
+                    if progress:
+                        progress({**state, "last": {k: record.get(k) for k in ("method", "task", "success", "reason")}})
+    finally:
+        pool.close()
+        os.environ.pop("DJEPA_WORKER", None)
+    summary = summarise([results[j.key] for j in jobs], methods, split)
+    summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
+                    "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
+                    "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json"),
+                    "out": str(out)})
+    write_reports(out, summary, methods)
+    return summary
+
+
+# ---------------------------------------------------------------------- tables
+def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> dict:
+    """Per-task and per-suite success rates, failure reasons, and the sanity checks of the issue."""
+    by = defaultdict(list)
+    for r in records:
+        by[(r["task"], r["method"])].append(r)
+    tasks = sorted({r["task"] for r in records})
+    per_task = {t: {"suite": split.suite(t), **{m: _rate(by[(t, m)]) for m in methods if by[(t, m)]}} for t in tasks}
+    suites = {}
+    for s in SUITES + ("all",):
+        ts = [t for t in tasks if s == "all" or per_task[t]["suite"] == s]
+        if ts:
+            suites[s] = {m: float(np.mean([per_task[t][m]["rate"] for t in ts if m in per_task[t]]))
+                         for m in methods if any(m in per_task[t] for t in ts)}
+    planned = [r for r in records if r.get("energy_first_iter") is not None]
+    sanity = {
+        "energy_decreases_over_cem_iterations": (
+            float(np.mean([r["energy_last_iter"] < r["energy_first_iter"] for r in planned])) if planned else None),
+        "mean_energy_first_vs_last_iteration": (
+            [float(np.mean([r["energy_first_iter"] for r in planned])),
+             float(np.mean([r["energy_last_iter"] for r in planned]))] if planned else None),
+        "progress_on_successes": _mean([r.get("progress") for r in records if r["success"]]),
+        "progress_on_failures": _mean([r.get("progress") for r in records if not r["success"]]),
+    }
+    if "oracle" in methods and "random" in methods:
+        sanity["oracle_minus_random_per_task"] = {
+            t: per_task[t]["oracle"]["rate"] - per_task[t]["random"]["rate"]
+            for t in tasks if "oracle" in per_task[t] and "random" in per_task[t]}
+    reasons = defaultdict(lambda: defaultdict(int))
+    for r in records:
+        reasons[r["method"]][str(r["reason"]).split(":")[0]] += 1
+    return {"per_task": per_task, "suites": suites, "sanity": sanity,
+            "reasons": {m: dict(v) for m, v in reasons.items()}, "rollouts": len(records),
+            "videos": sorted(r["video"] for r in records if r.get("video"))}
+
+
+def _rate(rs: list[dict]) -> dict:
+    return {"rate": float(np.mean([r["success"] for r in rs])), "n": len(rs),
+            "successes": int(sum(r["success"] for r in rs)),
+            "steps_mean": float(np.mean([r.get("steps", 0) for r in rs]))}
+
+
+def _mean(xs) -> float | None:
+    xs = [x for x in xs if x is not None]
+    return float(np.mean(xs)) if xs else None
+
+
+def markdown_table(summary: dict, methods: list[str]) -> str:
+    """Per-task success rates grouped by suite, with suite averages (paper Tables 2 / 4)."""
+    lines = ["| suite | task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 2)]
+    for s in SUITES:
+        ts = [t for t, v in summary["per_task"].items() if v["suite"] == s]
+        for t in ts:
+            row = summary["per_task"][t]
+            cells = [f"{row[m]['rate']:.2f} ({row[m]['successes']}/{row[m]['n']})" if m in row else "-" for m in methods]
+            lines.append(f"| {s} | {t} | " + " | ".join(cells) + " |")
+        if ts:
+            avg = summary["suites"][s]
+            lines.append(f"| **{s}** | *average* | " + " | ".join(
+                f"**{avg[m]:.2f}**" if m in avg else "-" for m in methods) + " |")
+    if "all" in summary["suites"]:
+        avg = summary["suites"]["all"]
+        lines.append("| **all** | *average* | " + " | ".join(f"**{avg[m]:.2f}**" if m in avg else "-"
+                                                               for m in methods) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_reports(out: Path, summary: dict, methods: list[str]) -> None:
+    (out / "results.json").write_text(json.dumps(summary, indent=2, default=float))
+    (out / "results.md").write_text(markdown_table(summary, methods))
+    rows = ["suite,task,method,success_rate,successes,rollouts,steps_mean"]
+    for t, v in summary["per_task"].items():
+        for m in methods:
+            if m in v:
+                rows.append(f"{v['suite']},{t},{m},{v[m]['rate']:.4f},{v[m]['successes']},{v[m]['n']},"
+                            f"{v[m]['steps_mean']:.1f}")
+    (out / "results.csv").write_text("\n".join(rows) + "\n")
+    bar_plot(out / "success.png", summary["suites"], methods)
+
+
+COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
+
+
+def bar_plot(path: Path, suites: dict[str, dict[str, float]], methods: list[str], size=(720, 360)) -> Path:
+    """Grouped bars: success rate per suite (groups) and method (colours), drawn with Pillow."""
+    from PIL import Image, ImageDraw
+
+    W, H = size
+    img = Image.new("RGB", size, "white")
+    d = ImageDraw.Draw(img)
+    left, right, top, bottom = 50, W - 150, 20, H - 40
+    d.line([(left, top), (left, bottom), (right, bottom)], fill="black")
+    for k in range(6):
+        y = bottom - (bottom - top) * k / 5
+        d.line([(left - 4, y), (left, y)], fill="black")
+        d.text((8, y - 6), f"{k / 5:.1f}", fill="black")
+        d.line([(left + 1, y), (right, y)], fill=(225, 225, 225))
+    groups = list(suites)
+    gw = (right - left) / max(1, len(groups))
+    bw = gw * 0.8 / max(1, len(methods))
+    for g, s in enumerate(groups):
+        x0 = left + g * gw + gw * 0.1
+        for j, m in enumerate(methods):
+            v = suites[s].get(m)
+            if v is None:
+                continue
+            x = x0 + j * bw
+            y = bottom - (bottom - top) * v
+            d.rectangle([x, y, x + bw - 2, bottom], fill=COLOURS[j % len(COLOURS)])
+        d.text((left + g * gw + gw / 2 - 3 * len(s), bottom + 8), s, fill="black")
+    for j, m in enumerate(methods):
+        y = top + 18 * j
+        d.rectangle([right + 15, y, right + 27, y + 12], fill=COLOURS[j % len(COLOURS)])
+        d.text((right + 32, y), m, fill="black")
+    d.text((left, 2), "success rate", fill="black")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img.save(path)
+    return path

@@ -1,0 +1,284 @@
+"""One-shot imitation in closed loop: Algorithm 3 (inference with adaptive goal updating).
+
+A source-arm video `tau^s = (o^s_0 .. o^s_{N-1})` of a scene and the target arm at home in the same
+scene. With `i = 0` and `z^t = LN(E(o^t))`:
+
+    while i + Delta <= N - 1 and steps < limit:
+        goal = goal source at (i, z^t)   -- recomputed only when i advanced (else the predictor is bypassed)
+        a* = CEM(F_wm, z^t, s^t, goal)   -- `planning.CEMPlanner`
+        execute a*_0 for one recorded-frame period, observe o^t_next, s^t_next
+        D = d(z^t_next, goal);  advance i when D < epsilon
+        stop early when the task's own success check holds
+
+Goal sources (`GOALS`): `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
+`demojepa-meanpool` = the same with a mean-pool-fusion predictor; `naive` = `z^s_{i+Delta}` (plan
+straight to the source arm's latent); `oracle` = the paired *target* recording's latent of the
+frame matched to source frame `i + Delta` (privileged: for reference only); `random` = no goal,
+actions drawn from the planner's initial distribution (a floor).
+
+`TargetArm` is the target robot in its MuJoCo scene: an action `[dxyz, drpy, dgripper]` moves the
+measured tool pose `s_k` to `apply_action(s_k, a)` over the `CONTROL_HZ / fps` control ticks of one
+recorded frame -- straight line in position, slerp in rotation, each tick solved by differential
+IK (`pipelines.retarget.tracker.IKTracker`) and tracked by the arm's joint servos (`Sim.step_ramp`)
+-- and the gripper is a latched command: closed when dgripper > `grip_threshold`, opened when
+dgripper < -`grip_threshold` (a measured closing fraction of a grasp is below 1, so holding "the
+measured fraction" would let go). World frame, metres, radians.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation, Slerp
+
+from demojepa.config import ImitateConfig, PlanConfig
+from demojepa.planning import CEMPlanner, PlanResult, distance, project
+
+GOALS = ("demojepa", "demojepa-meanpool", "naive", "oracle", "random")
+
+
+class ImitationError(ValueError):
+    """The inputs cannot make a rollout (wrong task, step limit, missing model); says which."""
+
+
+# ---------------------------------------------------------------------- the target arm
+class TargetArm:
+    """The target arm in scene `(task, variation, seed)`, reset at home as the recorded episodes are.
+
+    `camera` and `camera_jitter` are those of the target store, so frames look like its frames."""
+
+    def __init__(self, robot: str, task: str, variation: int, seed: int, *, fps: int, camera, camera_jitter: float,
+                 cfg: ImitateConfig, cache=None):
+        from pipelines.episode import SceneCache, reset_scene, scene_rng
+        from pipelines.render import apply_camera
+        from pipelines.retarget.tracker import IKTracker
+        from pipelines.sim import CONTROL_HZ, Sim
+        from pipelines.tasks import get_task
+
+        self.cfg = cfg
+        self.task = get_task(task)
+        cache = cache or SceneCache()
+        scene = cache.scene(robot, task, variation)
+        self.sim = Sim(scene)
+        reset_scene(self.sim, self.task, variation, seed)
+        cam = camera.jittered(scene_rng(task, variation, seed, 1), camera_jitter)
+        apply_camera(scene.model, self.sim.data, scene.camera, cam)
+        self.renderer = cache.renderer(scene, cam.width, cam.height)
+        self.ticks = CONTROL_HZ // fps
+        self.tracker = IKTracker(scene)
+        self.gripper = 0.0  # latched command, closing fraction
+        self.sim.command(self.sim.arm_q(), self.gripper)
+
+    def observe(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb (H, W, 3) uint8, state (7,)) of the current moment."""
+        self.sim.refresh()
+        return self.renderer.render(self.sim.data).copy(), self.sim.state()
+
+    def success(self) -> bool:
+        return bool(self.task.success(self.sim))
+
+    def execute(self, action: np.ndarray) -> None:
+        """Run one planned action for one recorded-frame period (see the module docstring)."""
+        from pipelines.actions import apply_action
+
+        sim, R = self.sim, self.ticks
+        action = np.asarray(action, dtype=np.float64)
+        s = sim.state()
+        goal = apply_action(s, action)
+        if action[6] > self.cfg.grip_threshold:
+            self.gripper = 1.0
+        elif action[6] < -self.cfg.grip_threshold:
+            self.gripper = 0.0
+        rots = Rotation.from_euler("xyz", np.stack([s[3:6], goal[3:6]]))
+        slerp = Slerp([0.0, 1.0], rots)
+        q_prev = sim.arm_q()
+        self.tracker.reset(sim.data.qpos, q_prev)
+        for t in range(1, R + 1):
+            u = min(t + self.cfg.lead, R) / R
+            quat = slerp([u]).as_quat()[0]  # xyzw
+            pose = np.concatenate([(1 - u) * s[:3] + u * goal[:3], [quat[3], quat[0], quat[1], quat[2]]])
+            q, _, _ = self.tracker.step(pose)
+            sim.command(q_prev, self.gripper)
+            sim.step_ramp(q_prev, q)
+            q_prev = q
+            if not np.isfinite(sim.data.qpos).all():
+                raise RuntimeError("the simulation diverged")
+
+    def close(self) -> None:
+        pass
+
+
+# ---------------------------------------------------------------------- goal sources
+class GoalSource:
+    """`goal(i, z_t)`: the latent goal (N, D) for source index i and the current target latents."""
+
+    needs_planner = True
+
+    def goal(self, i: int, z_t: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+
+class DreamerGoals(GoalSource):
+    """`P_theta(z^t, z^s_i, z^s_{i+Delta})`."""
+
+    def __init__(self, predictor, z_s: torch.Tensor, delta: int):
+        self.predictor, self.z_s, self.delta = predictor, z_s, delta
+
+    @torch.inference_mode()
+    def goal(self, i, z_t):
+        return self.predictor(z_t[None], self.z_s[i][None], self.z_s[i + self.delta][None])[0]
+
+
+class NaiveGoals(GoalSource):
+    """`z^s_{i+Delta}`: the source arm's own future latent (the paper's naive reference)."""
+
+    def __init__(self, z_s: torch.Tensor, delta: int):
+        self.z_s, self.delta = z_s, delta
+
+    def goal(self, i, z_t):
+        return self.z_s[i + self.delta]
+
+
+class OracleGoals(GoalSource):
+    """The paired target recording's latent at the frame matched to source frame `i + Delta`
+    (`frame_map`: target frame -> source frame, monotone; the first target frame whose source frame
+    is at or past `i + Delta`)."""
+
+    def __init__(self, z_target: torch.Tensor, frame_map: np.ndarray, delta: int):
+        self.z_target, self.frame_map, self.delta = z_target, np.asarray(frame_map), delta
+
+    def target_index(self, source_index: int) -> int:
+        j = int(np.searchsorted(self.frame_map, source_index, side="left"))
+        return min(j, len(self.z_target) - 1)
+
+    def goal(self, i, z_t):
+        return self.z_target[self.target_index(i + self.delta)]
+
+
+class RandomGoals(GoalSource):
+    """No goal: the random-action floor (actions from the planner's initial distribution)."""
+
+    needs_planner = False
+
+    def goal(self, i, z_t):
+        return z_t
+
+
+def random_plan(cfg: PlanConfig, generator: torch.Generator) -> PlanResult:
+    std = torch.tensor(cfg.init_std)
+    actions = project(std * torch.randn(cfg.horizon, 7, generator=generator), cfg)
+    return PlanResult(actions, [], float("nan"), std.expand(cfg.horizon, 7))
+
+
+# ---------------------------------------------------------------------- the loop
+@dataclass
+class StepLog:
+    """One executed step: source index `i` of the active goal, distance `D = d(z_next, goal)`, CEM
+    energies per iteration, the executed action, whether `i` advanced."""
+
+    k: int
+    i: int
+    distance: float
+    energies: list[float]
+    action: list[float]
+    advanced: bool
+
+
+@dataclass
+class Rollout:
+    success: bool
+    reason: str                      # success | demo_end | step_limit | error:<type>:<message>
+    steps: int = 0
+    final_index: int = 0             # source index i reached
+    source_length: int = 0
+    delta: int = 0
+    seconds: float = 0.0
+    log: list[StepLog] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list, repr=False)        # target frames o^t_0 .. o^t_k
+    shown: list[int] = field(default_factory=list, repr=False)                # source goal frame per target frame
+
+    def summary(self) -> dict:
+        e = [s.energies for s in self.log if s.energies]
+        return {"success": self.success, "reason": self.reason, "steps": self.steps,
+                "final_index": self.final_index, "source_length": self.source_length, "delta": self.delta,
+                "progress": self.final_index / max(1, self.source_length - 1 - self.delta),
+                "advances": sum(s.advanced for s in self.log), "seconds": self.seconds,
+                "energy_first_iter": float(np.mean([x[0] for x in e])) if e else None,
+                "energy_last_iter": float(np.mean([x[-1] for x in e])) if e else None,
+                "distance_mean": float(np.mean([s.distance for s in self.log])) if self.log else None}
+
+
+def step_limit(source_length: int, delta: int, cfg: ImitateConfig) -> int:
+    """The rollout's step limit; an error when it cannot even walk through the demo once (every
+    step advances i at most by one, and i must go from 0 to N - 1 - Delta)."""
+    limit = cfg.max_steps or int(math.ceil(cfg.max_steps_factor * source_length))
+    need = source_length - 1 - delta
+    if need < 1:
+        raise ImitationError(f"the source demo has {source_length} frames: nothing to imitate with Delta = {delta}")
+    if limit < need:
+        raise ImitationError(f"step limit {limit} is unreachable: the demo needs at least {need} steps "
+                             f"({source_length} frames, Delta = {delta}); raise imitate.max_steps(_factor)")
+    return limit
+
+
+def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, planner: CEMPlanner | None,
+            source_length: int, delta: int, cfg: ImitateConfig, plan_cfg: PlanConfig, seed: int = 0,
+            on_step: Callable[[StepLog], None] | None = None) -> Rollout:
+    """Run Algorithm 3 on `arm` (`observe`, `execute`, `success`); `encode(rgb) -> (N, D)` latents.
+    Returns the rollout; a failure inside (IK, physics) is a failed rollout with its reason."""
+    limit = step_limit(source_length, delta, cfg)
+    gen = torch.Generator().manual_seed(seed)
+    out = Rollout(False, "step_limit", source_length=source_length, delta=delta)
+    t0 = time.perf_counter()
+    if planner is not None:
+        planner.reset()
+    try:
+        rgb, s = arm.observe()
+        out.frames.append(rgb)
+        out.shown.append(delta)
+        if arm.success():
+            raise ImitationError("the task is already solved at the start of this scene")
+        z = encode(rgb)
+        i, waited = 0, 0
+        goal = goals.goal(i, z)
+        for k in range(limit):
+            if goals.needs_planner:
+                plan = planner.plan(z, torch.as_tensor(s, dtype=torch.float32), goal, gen)
+            else:
+                plan = random_plan(plan_cfg, gen)
+            action = plan.actions[0].double().numpy()
+            arm.execute(action)
+            rgb, s = arm.observe()
+            z_next = encode(rgb)
+            D = float(distance(z_next, goal))
+            waited += 1
+            advanced = D < cfg.epsilon or (cfg.patience > 0 and waited >= cfg.patience)
+            if advanced:
+                i, waited = i + 1, 0
+            entry = StepLog(k, i, D, plan.energies, action.tolist(), advanced)
+            out.log.append(entry)
+            out.frames.append(rgb)
+            out.shown.append(min(i + delta, source_length - 1))
+            out.steps, out.final_index = k + 1, i
+            if on_step:
+                on_step(entry)
+            if arm.success():
+                out.success, out.reason = True, "success"
+                break
+            if i + delta > source_length - 1:
+                out.reason = "demo_end"
+                break
+            if advanced:
+                goal = goals.goal(i, z_next)
+            z = z_next
+    except ImitationError:
+        raise
+    except Exception as e:  # noqa: BLE001 - IK / physics failures are failed rollouts, the run goes on
+        out.reason = f"error:{type(e).__name__}:{e}"
+    out.seconds = time.perf_counter() - t0
+    return out

@@ -1,0 +1,118 @@
+"""The Cross-Entropy Method over action sequences in the world model (Algorithm 1).
+
+Given the current latents `z_t` (N, D) (layer-normed, `VisionTransformer.latents`), the arm's state
+`s_t` (7,) and a goal latent `goal` (N, D), CEM searches action sequences `a_{t:t+H-1}` (H, 7) --
+the V-JEPA 2-AC deltas of one recorded frame each: `[dxyz (m, world), drpy (rad), dgripper]` --
+that minimise the energy `d(F_wm(z_t, s_t, a)_{t+H}, goal)` of the *final* predicted frame:
+
+    M = 0, S = init_std
+    repeat L times:
+        a_1..a_N ~ N(M, diag(S^2)), projected into the bounds
+        E_i = d(rollout(z_t, s_t, a_i)[H], goal)          one batched rollout of all N sequences
+        elites = the K lowest E_i
+        M <- beta M + (1 - beta) mean(elites);  S <- beta S + (1 - beta) std(elites)
+    return M (projected)
+
+Bounds (`PlanConfig`): |dxyz| <= max_translation (the sequence is scaled down, direction kept),
+|drpy_j| <= max_rotation (or drpy = 0 with `freeze_rotation`), dgripper in `gripper_range`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from demojepa.config import PlanConfig
+
+
+def distance(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1") -> torch.Tensor:
+    """Latent distance per sequence: mean |z_pred - goal| (`l1`) or mean (z_pred - goal)^2 (`l2`)
+    over tokens and channels; (..., N, D) against (N, D) -> (...)."""
+    diff = z_pred - goal
+    if kind == "l1":
+        return diff.abs().mean(dim=(-2, -1))
+    if kind == "l2":
+        return diff.square().mean(dim=(-2, -1))
+    raise ValueError(f"unknown distance {kind!r} (l1, l2)")
+
+
+def project(actions: torch.Tensor, cfg: PlanConfig) -> torch.Tensor:
+    """Actions (..., 7) moved into the planner's bounds (a new tensor)."""
+    out = actions.clone()
+    xyz = out[..., :3]
+    norm = xyz.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    out[..., :3] = xyz * (cfg.max_translation / norm).clamp(max=1.0)
+    if cfg.freeze_rotation:
+        out[..., 3:6] = 0.0
+    else:
+        out[..., 3:6] = out[..., 3:6].clamp(-cfg.max_rotation, cfg.max_rotation)
+    out[..., 6] = out[..., 6].clamp(*cfg.gripper_range)
+    return out
+
+
+@dataclass
+class PlanResult:
+    """`actions` (H, 7): the final mean M; `energies`: the mean elite energy after each iteration;
+    `energy`: the energy of `actions` itself (one more rollout); `std`: the final S."""
+
+    actions: torch.Tensor
+    energies: list[float]
+    energy: float
+    std: torch.Tensor = field(repr=False)
+
+
+class CEMPlanner:
+    """CEM on a world model exposing `rollout(z_t, s_t, actions (B, H, 7)) -> (B, H, N, D)`.
+
+    `plan` is deterministic given `generator`. With `warm_start`, the next call starts its mean from
+    this call's plan shifted by one step (receding horizon); `reset()` forgets it."""
+
+    def __init__(self, cfg: PlanConfig, world_model, device: torch.device | str = "cpu"):
+        self.cfg = cfg
+        self.world_model = world_model
+        self.device = torch.device(device)
+        self._previous: torch.Tensor | None = None
+        std = torch.tensor(cfg.init_std, dtype=torch.float32)
+        if cfg.freeze_rotation:
+            std[3:6] = 0.0
+        self._init_std = std
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def initial_mean(self) -> torch.Tensor:
+        H = self.cfg.horizon
+        if self.cfg.warm_start and self._previous is not None:
+            return torch.cat([self._previous[1:], torch.zeros(1, 7)])
+        return torch.zeros(H, 7)
+
+    @torch.inference_mode()
+    def energies(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Energy of each action sequence (B, H, 7) -> (B,): one batched rollout, final frame only."""
+        z_pred = self.world_model.rollout(z_t, s_t, actions.to(self.device))[:, -1]
+        return distance(z_pred, goal, self.cfg.distance).float().cpu()
+
+    @torch.inference_mode()
+    def plan(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,
+             generator: torch.Generator | None = None) -> PlanResult:
+        """z_t, goal: (N, D) latents; s_t: (7,) state. Returns the planned sequence (H, 7)."""
+        cfg = self.cfg
+        z_t, goal = z_t.to(self.device), goal.to(self.device)
+        s_t = torch.as_tensor(s_t, dtype=torch.float32).to(self.device)
+        M, S = self.initial_mean(), self._init_std.expand(cfg.horizon, 7).clone()
+        history = []
+        for _ in range(cfg.iterations):
+            noise = torch.randn(cfg.samples, cfg.horizon, 7, generator=generator)
+            candidates = project(M + S * noise, cfg)
+            e = self.energies(z_t, s_t, goal, candidates)
+            elite_idx = torch.topk(e, cfg.elites, largest=False).indices
+            elites = candidates[elite_idx]
+            M = cfg.momentum * M + (1 - cfg.momentum) * elites.mean(dim=0)
+            S = cfg.momentum * S + (1 - cfg.momentum) * elites.std(dim=0, unbiased=False)
+            S = torch.maximum(S, torch.full_like(S, cfg.min_std) * (self._init_std > 0))
+            history.append(float(e[elite_idx].mean()))
+        M = project(M, cfg)
+        self._previous = M
+        final = float(self.energies(z_t, s_t, goal, M[None])[0])
+        return PlanResult(M, history, final, S)

@@ -1,0 +1,193 @@
+"""CEM planning (Algorithm 1), the imitation loop (Algorithm 3) and closed-loop evaluation."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from conftest import SMALL
+from demojepa.config import ImitateConfig, PlanConfig, load_config
+from demojepa.imitate import ImitationError, NaiveGoals, OracleGoals, TargetArm, imitate, step_limit
+from demojepa.planning import CEMPlanner, distance, project
+
+N_TOK, DIM = 4, 6
+
+
+class LinearWorldModel:
+    """A fake world model whose latents move linearly with the summed actions: z_{t+h} = z_t +
+    (a_1 + .. + a_h) W. With the l2 distance the energy is a known quadratic in the actions."""
+
+    def __init__(self, seed=0):
+        g = torch.Generator().manual_seed(seed)
+        self.W = torch.randn(7, N_TOK * DIM, generator=g) * 10.0
+
+    def effect(self, a):  # (..., 7) -> (..., N, D)
+        return (a @ self.W).view(*a.shape[:-1], N_TOK, DIM)
+
+    def rollout(self, z_t, s_t, actions):
+        return z_t + self.effect(actions.cumsum(dim=1))
+
+
+def test_cem_finds_the_minimum_of_a_quadratic_energy():
+    wm = LinearWorldModel()
+    z_t = torch.zeros(N_TOK, DIM)
+    a_star = torch.tensor([0.012, -0.02, 0.015, 0.0, 0.0, 0.0, 0.3])
+    goal = z_t + wm.effect(a_star)
+    cfg = PlanConfig(horizon=1, samples=200, elites=20, iterations=8, distance="l2",
+                     init_std=(0.02, 0.02, 0.02, 0.0, 0.0, 0.0, 0.3))
+    res = CEMPlanner(cfg, wm).plan(z_t, torch.zeros(7), goal, torch.Generator().manual_seed(0))
+    assert res.actions.shape == (1, 7)
+    assert torch.allclose(res.actions[0], a_star, atol=2e-3), res.actions
+    assert res.energies[-1] < 0.01 * res.energies[0]          # the energy falls over the iterations
+    assert res.energy < float(distance(z_t + wm.effect(torch.zeros(7)), goal, "l2"))
+    # horizon 2: only the sum of the two steps matters to the final frame
+    res2 = CEMPlanner(cfg.model_copy(update={"horizon": 2}), wm).plan(z_t, torch.zeros(7), goal,
+                                                                       torch.Generator().manual_seed(0))
+    assert torch.allclose(res2.actions.sum(0)[:3], a_star[:3], atol=3e-3)
+
+
+def test_cem_respects_its_bounds_and_is_deterministic():
+    wm = LinearWorldModel(1)
+    z_t = torch.zeros(N_TOK, DIM)
+    far = torch.tensor([0.3, 0.0, 0.0, 0.5, -0.5, 0.2, 3.0])  # outside every bound
+    cfg = PlanConfig(horizon=2, samples=64, elites=8, iterations=4, freeze_rotation=True)
+    goal = wm.effect(far)
+    a = CEMPlanner(cfg, wm).plan(z_t, torch.zeros(7), goal, torch.Generator().manual_seed(3)).actions
+    b = CEMPlanner(cfg, wm).plan(z_t, torch.zeros(7), goal, torch.Generator().manual_seed(3)).actions
+    assert torch.equal(a, b)
+    assert (a[:, :3].norm(dim=-1) <= cfg.max_translation + 1e-6).all()
+    assert (a[:, 3:6] == 0).all() and (a[:, 6].abs() <= 1.0).all()
+    p = project(torch.tensor([[0.0, 0.0, 0.0, 0.9, -0.9, 0.1, -5.0]]), cfg.model_copy(update={"freeze_rotation": False}))
+    assert torch.allclose(p, torch.tensor([[0.0, 0.0, 0.0, 0.2, -0.2, 0.1, -1.0]]))
+    with pytest.raises(ValueError, match="elites"):
+        PlanConfig(samples=4, elites=8)
+
+
+class PointArm:
+    """A fake arm on a line: the latents of position x are x in every entry; an action moves x by
+    a fraction `gain` of its first component (so goals are reached late, or never)."""
+
+    def __init__(self, gain=1.0):
+        self.x, self.gain = 0.0, gain
+
+    def observe(self):
+        return np.array(self.x), np.array([self.x, 0, 0, 0, 0, 0, 0], dtype=np.float32)
+
+    def execute(self, action):
+        self.x += self.gain * float(action[0])
+
+    def success(self):
+        return False
+
+
+class PointWorldModel:
+    def rollout(self, z_t, s_t, actions):
+        return z_t + actions[:, :, :1].cumsum(dim=1)[..., None] * torch.ones(1, 1, N_TOK, DIM)
+
+
+def _loop(gain, cfg: ImitateConfig, length=8):
+    z_s = torch.arange(length, dtype=torch.float32)[:, None, None].expand(length, N_TOK, DIM) * 0.02
+    plan = PlanConfig(horizon=1, samples=64, elites=8, iterations=4, init_std=(0.02, 0, 0, 0, 0, 0, 0),
+                      freeze_rotation=True)
+    encode = lambda x: torch.full((N_TOK, DIM), float(x))  # noqa: E731
+    return imitate(PointArm(gain), encode, NaiveGoals(z_s, 1), CEMPlanner(plan, PointWorldModel()), length, 1,
+                   cfg, plan)
+
+
+def test_goal_advances_exactly_when_the_distance_is_below_epsilon():
+    r = _loop(1.0, ImitateConfig(epsilon=0.005))
+    assert r.reason == "demo_end" and r.final_index == 7 and r.steps == 7   # one goal per step
+    assert all(s.advanced == (s.distance < 0.005) for s in r.log)
+    # an arm that moves a third of what is planned reaches each goal only after a few steps
+    slow = _loop(1 / 3, ImitateConfig(epsilon=0.005, max_steps=40))
+    assert all(s.advanced == (s.distance < 0.005) for s in slow.log)
+    assert 0 < slow.final_index and slow.steps > 1.5 * slow.final_index and not all(s.advanced for s in slow.log)
+    # a goal that is never reached is never advanced past (the paper's rule) ...
+    stuck = _loop(0.0, ImitateConfig(epsilon=0.005, max_steps=10))
+    assert stuck.final_index == 0 and stuck.reason == "step_limit" and stuck.steps == 10
+    # ... unless `patience` is set: then every `patience` steps
+    patient = _loop(0.0, ImitateConfig(epsilon=0.005, max_steps=10, patience=3))
+    assert [s.advanced for s in patient.log][:6] == [False, False, True, False, False, True]
+
+
+def test_step_limit_and_oracle_frame_matching():
+    with pytest.raises(ImitationError, match="unreachable"):
+        step_limit(30, 2, ImitateConfig(max_steps=10))
+    assert step_limit(30, 2, ImitateConfig(max_steps_factor=2.0)) == 60
+    with pytest.raises(ImitationError, match="nothing to imitate"):
+        step_limit(3, 2, ImitateConfig())
+    frame_map = np.array([0, 0, 1, 2, 2, 3, 5, 6])   # target frame -> source frame (monotone)
+    o = OracleGoals(torch.zeros(8, 1, 1), frame_map, 1)
+    assert [o.target_index(m) for m in range(8)] == [0, 2, 3, 5, 6, 6, 7, 7]
+
+
+def test_target_arm_executes_actions_in_the_real_scene():
+    from pipelines.camera import CameraSpec
+
+    arm = TargetArm("panda", "push_button", 0, 0, fps=5, camera=CameraSpec(width=64, height=64),
+                    camera_jitter=0.0, cfg=ImitateConfig())
+    rgb, s0 = arm.observe()
+    assert rgb.shape == (64, 64, 3) and s0.shape == (7,) and s0[6] < 0.05
+    for _ in range(4):
+        arm.execute(np.array([0.02, 0.0, -0.01, 0, 0, 0, 0]))
+    _, s1 = arm.observe()
+    moved = s1[:3] - s0[:3]
+    assert np.allclose(moved, [0.08, 0.0, -0.04], atol=0.015), moved          # servo lag: within 1.5 cm
+    assert np.abs(s1[3:6] - s0[3:6]).max() < 0.05                             # orientation held
+    for _ in range(3):
+        arm.execute(np.array([0, 0, 0, 0, 0, 0, 0.5]))                        # latched close
+    assert arm.observe()[1][6] > 0.5
+    arm.execute(np.array([0, 0, 0, 0, 0, 0, 0.05]))                           # below threshold: still closed
+    assert arm.gripper == 1.0
+
+
+@pytest.fixture(scope="module")
+def stage1_run(paired_runs, tmp_path_factory):
+    from demojepa.train.stage1 import train_stage1
+
+    d, cfg = paired_runs
+    out = tmp_path_factory.mktemp("s1") / "s1"
+    train_stage1(str(d / "pairs.zarr"), cfg, out, d / "s0")
+    return out
+
+
+def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
+    """Tiny models, one task, one held-out scene, the real simulator; resume adds no duplicates."""
+    from cli.app import app
+
+    d, _ = paired_runs
+    args = ["eval", "imitate", "--world-model", str(d / "s0"), "--predictor", str(stage1_run),
+            "--pairs", str(d / "pairs.zarr"), "-o", str(tmp_path / "ev"), "-t", "push_button", "-n", "1",
+            "-m", "demojepa", "-m", "oracle", "-m", "random", "--set", "plan.samples=16", "--set", "plan.iterations=2",
+            "--set", "imitate.epsilon=0.06", "--set", "imitate.max_steps=40", "--json"]
+    runner = CliRunner()
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout[res.stdout.index("{"):])
+    lines = (tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()
+    assert len(lines) == 3 and summary["rollouts"] == 3
+    recs = [json.loads(x) for x in lines]
+    for r in recs:
+        assert r["task"] == "push_button" and r["reason"] in ("success", "demo_end", "step_limit"), r["reason"]
+        assert 1 <= r["steps"] <= 40 and len(r["log"]) == r["steps"]
+    planned = [r for r in recs if r["method"] != "random"]
+    assert all(len(s["energies"]) == 2 for r in planned for s in r["log"])
+    row = summary["per_task"]["push_button"]
+    assert set(row) >= {"suite", "demojepa", "oracle", "random"} and row["suite"] == "grounding"
+    for f in ("results.md", "results.csv", "results.json", "success.png"):
+        assert (tmp_path / "ev" / f).stat().st_size > 0
+    assert len(summary["videos"]) == 3
+    # resume: nothing to do, no duplicate lines; other settings are refused with the field named
+    assert runner.invoke(app, args).exit_code == 0
+    assert len((tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()) == 3
+    res = runner.invoke(app, args + ["--set", "plan.samples=32"])
+    assert res.exit_code != 0 and "plan" in res.output
+    # bad input, named
+    res = runner.invoke(app, [*args[:14], "-m", "demojepa-meanpool", "-o", str(tmp_path / "x")])
+    assert res.exit_code != 0 and "--meanpool" in res.output
+    res = runner.invoke(app, [*args[:10], "-t", "close_drawer", "-o", str(tmp_path / "y")])
+    assert res.exit_code != 0 and "no pairs" in res.output
+    res = runner.invoke(app, [*args[:-5], "--set", "imitate.max_steps=2", "-o", str(tmp_path / "z")])
+    assert res.exit_code != 0 and "unreachable" in res.output
