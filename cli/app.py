@@ -904,7 +904,8 @@ def quickstart(
 
 def _quickstart_align(out_dir: Path, store: str, tasks_: list[str], episodes: int, workers: int) -> dict:
     """Independent UR5e demos of the same tasks (other seeds, timing randomised: speed and pauses),
-    paired with the Panda's episodes by a GTCC aligner trained on both (a short run: 300 steps)."""
+    paired with the Panda's episodes by a GTCC aligner trained on both (a short run: 100 steps; the
+    aligner is not at its accuracy goals yet, README "Measured")."""
     from alignment.stage import align_stores
     from pipelines.generate import GenerateConfig, generate
 
@@ -913,8 +914,8 @@ def _quickstart_align(out_dir: Path, store: str, tasks_: list[str], episodes: in
     with _progress("quickstart") as bar:
         job = bar.add_task("ur5e episodes (independent)", total=episodes * len(tasks_))
         gen = generate(cfg, str(ur5e), workers=workers, progress=lambda ev: bar.update(job, completed=ev["written"]))
-        on_event = _training_progress(bar, 300, "gtcc align")
-        aligned = align_stores(str(ur5e), store, str(out_dir / "ur5e_gtcc_pairs.zarr"), steps=300, progress=on_event)
+        on_event = _training_progress(bar, 100, "gtcc align")
+        aligned = align_stores(str(ur5e), store, str(out_dir / "ur5e_gtcc_pairs.zarr"), steps=100, progress=on_event)
     return {"generate": gen.to_dict(), "align": aligned}
 
 
@@ -948,7 +949,7 @@ def _quickstart_training(out_dir: Path, store: str, pairs: str) -> dict:
 
 def _quickstart_imitation(out_dir: Path, pairs: str, workers: int) -> dict:
     """Closed-loop imitation of the held-out scenes' Sawyer videos by the Panda with the stage-2
-    models (`tiny` plan / imitate settings, step limit 1.5 x the demo)."""
+    models (`tiny` plan / imitate settings, step limit 1.5 x the demo), with the random-action floor."""
     from demojepa.config import load_config
     from demojepa.evaluate.imitation import eval_imitation
 
@@ -956,7 +957,7 @@ def _quickstart_imitation(out_dir: Path, pairs: str, workers: int) -> dict:
     s2 = str(out_dir / "stage2")
     with _progress("quickstart") as bar:
         job = bar.add_task("imitation rollouts", total=None)
-        return eval_imitation(s2, pairs, out_dir / "imitate", cfg, methods=["demojepa", "naive", "oracle"],
+        return eval_imitation(s2, pairs, out_dir / "imitate", cfg, methods=["demojepa", "naive", "oracle", "random"],
                               episodes=1, workers=workers, predictor=s2, videos=1,
                               progress=lambda ev: bar.update(job, completed=ev["done"], total=ev["total"],
                                                              description=f"{ev['success']}/{ev['done']} succeeded"))
@@ -970,7 +971,7 @@ def _quickstart_report(out_dir: Path, r: dict) -> str:
              f"Wall time: {r['wall_s'] / 60:.1f} min. Everything here was generated and trained by this run "
              "(`summary.json` holds every figure).", "", "## Data", "",
              f"- Panda demos: {json.dumps(g.get('written'))} (`panda.zarr`)",
-             f"- Sawyer replays (exact pairs): {rt.get('paired', rt.get('written'))} (`sawyer_pairs.zarr`)"]
+             f"- Sawyer replays (exact pairs): {json.dumps(rt.get('paired'))} (`sawyer_pairs.zarr`)"]
     if "align" in r:
         a = r["align"]["align"]
         lines.append(f"- Independent UR5e demos aligned by GTCC: {a['pairs_written']} pairs, mean confidence "

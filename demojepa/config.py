@@ -238,7 +238,7 @@ class ImitateConfig(_Strict):
     execute the first action for one recorded-frame period, and advance i only when
     d(z^t_next, goal) < epsilon (adaptive goal updating). Delta is the predictor's `stage1.n`."""
 
-    epsilon: float = 0.06           # on the mean-L1 latent distance (README: how it was calibrated)
+    epsilon: float = 0.06           # on the planner's distance `plan.distance` (README: calibration)
     patience: int = 0               # advance anyway after this many steps on one goal (0 = never: the paper)
     max_steps_factor: float = 2.0   # step limit = factor x source demo length
     max_steps: int = 0              # absolute step limit (0 = use the factor)

@@ -206,7 +206,7 @@ class Rollout:
         e = [s.energies for s in self.log if s.energies]
         return {"success": self.success, "reason": self.reason, "steps": self.steps,
                 "final_index": self.final_index, "source_length": self.source_length, "delta": self.delta,
-                "progress": self.final_index / max(1, self.source_length - 1 - self.delta),
+                "progress": min(1.0, self.final_index / max(1, self.source_length - self.delta)),
                 "advances": sum(s.advanced for s in self.log), "seconds": self.seconds,
                 "energy_first_iter": float(np.mean([x[0] for x in e])) if e else None,
                 "energy_last_iter": float(np.mean([x[-1] for x in e])) if e else None,
@@ -255,7 +255,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
             arm.execute(action)
             rgb, s = arm.observe()
             z_next = encode(rgb)
-            D = float(distance(z_next, goal))
+            D = float(distance(z_next, goal, plan_cfg.distance))
             waited += 1
             advanced = D < cfg.epsilon or (cfg.patience > 0 and waited >= cfg.patience)
             if advanced:

@@ -112,6 +112,18 @@ def test_goal_advances_exactly_when_the_distance_is_below_epsilon():
     assert [s.advanced for s in patient.log][:6] == [False, False, True, False, False, True]
 
 
+def test_a_crashing_arm_is_a_failed_rollout_with_its_reason():
+    class Diverging(PointArm):
+        def execute(self, action):
+            raise RuntimeError("the simulation diverged")
+
+    z_s = torch.zeros(6, N_TOK, DIM)
+    plan = PlanConfig(horizon=1, samples=8, elites=2, iterations=1)
+    r = imitate(Diverging(), lambda x: torch.zeros(N_TOK, DIM), NaiveGoals(z_s, 1), CEMPlanner(plan, PointWorldModel()),
+                6, 1, ImitateConfig(), plan)
+    assert not r.success and r.reason == "error:RuntimeError:the simulation diverged" and r.steps == 0
+
+
 def test_step_limit_and_oracle_frame_matching():
     with pytest.raises(ImitationError, match="unreachable"):
         step_limit(30, 2, ImitateConfig(max_steps=10))

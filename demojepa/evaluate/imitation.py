@@ -348,8 +348,11 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
         "mean_energy_first_vs_last_iteration": (
             [float(np.mean([r["energy_first_iter"] for r in planned])),
              float(np.mean([r["energy_last_iter"] for r in planned]))] if planned else None),
-        "progress_on_successes": _mean([r.get("progress") for r in records if r["success"]]),
-        "progress_on_failures": _mean([r.get("progress") for r in records if not r["success"]]),
+        # fraction of the demo walked through (goal index reached); `random` has no goals, so none
+        "progress_on_successes": _mean([r.get("progress") for r in records if r["success"] and r["method"] != "random"]),
+        "progress_on_failures": _mean([r.get("progress") for r in records if not r["success"] and r["method"] != "random"]),
+        "progress_per_method": {m: _mean([r.get("progress") for r in records if r["method"] == m])
+                                for m in methods if m != "random"},
     }
     if "oracle" in methods and "random" in methods:
         sanity["oracle_minus_random_per_task"] = {
@@ -436,6 +439,7 @@ def bar_plot(path: Path, suites: dict[str, dict[str, float]], methods: list[str]
             x = x0 + j * bw
             y = bottom - (bottom - top) * v
             d.rectangle([x, y, x + bw - 2, bottom], fill=COLOURS[j % len(COLOURS)])
+            d.text((x + bw / 2 - 10, y - 13), f"{v:.2f}", fill="black")
         d.text((left + g * gw + gw / 2 - 3 * len(s), bottom + 8), s, fill="black")
     for j, m in enumerate(methods):
         y = top + 18 * j
