@@ -744,6 +744,9 @@ def eval_world_model_cmd(
     steps: int = typer.Option(3, help="Rollout horizon k (1..k-step errors)."),
     windows: int = typer.Option(256, help="Held-out windows to evaluate (a seeded sample)."),
     random_actions: int = typer.Option(16, help="Wrong actions per transition in the action-sensitivity check."),
+    plan_windows: int = typer.Option(32, help="Windows on which CEM plans toward the recorded frame H ahead (0: skip)."),
+    config: str = typer.Option("tiny", help="Preset or YAML whose `plan` section CEM uses."),
+    overrides: list[str] = typer.Option([], "--set", help="Override a field: --set plan.samples=200."),
     seed: int = typer.Option(0),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
@@ -760,7 +763,8 @@ def eval_world_model_cmd(
         with _progress("eval world model") as bar:
             job = bar.add_task("rollouts", total=None)
             result = eval_world_model(str(checkpoint), str(store), steps=steps, max_windows=windows,
-                                      random_actions=random_actions, seed=seed,
+                                      random_actions=random_actions, seed=seed, plan_windows=plan_windows,
+                                      plan_cfg=_model_config(config, overrides).plan,
                                       progress=lambda d, n: bar.update(job, completed=d, total=n))
     except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
         fail(str(e))
@@ -773,6 +777,12 @@ def eval_world_model_cmd(
     a = result["action_sensitivity"]
     out.print(f"recorded action has lower energy than a random one in {100 * a['fraction_recorded_lower']:.1f} % "
               f"of {a['comparisons']} comparisons ({result['windows']} held-out windows, {result['held_out']})")
+    p = result["planning_to_recorded_goals"]
+    if p:
+        out.print(f"CEM toward the recorded frame {p['horizon']} ahead: planned translation "
+                  f"{p['translation_error_mm_median']:.1f} mm from the recorded one (which moved "
+                  f"{p['recorded_translation_mm_median']:.1f} mm, medians); plan scores below the recorded "
+                  f"actions in {100 * p['fraction_plan_energy_below_recorded']:.0f} % of {p['windows']} windows")
 
 
 @eval_app.command("imitate")

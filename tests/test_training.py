@@ -173,12 +173,16 @@ def test_cli_train_and_eval(store, tmp_path):
     assert summary["complete"] and summary["steps"] == 20
     assert load_model(tmp_path / "s0" / "encoder_pretrain", "encoder")[1]["step"] == 12
     res = runner.invoke(app, ["eval", "world-model", "--checkpoint", str(tmp_path / "s0"), "--store", store,
-                              "--steps", "2", "--windows", "16", "--random-actions", "4", "--json"])
+                              "--steps", "2", "--windows", "16", "--random-actions", "4", "--plan-windows", "4",
+                              "--set", "plan.samples=16", "--json"])
     assert res.exit_code == 0, res.output
     ev = json.loads(res.stdout[res.stdout.index("{"):])
     assert ev["held_out"] == "validation split" and [r["step"] for r in ev["rollout"]] == [1, 2]
     assert all(r["copy_last"] > 0 and r["error"] > 0 for r in ev["rollout"])
     assert 0 <= ev["action_sensitivity"]["fraction_recorded_lower"] <= 1
+    plan = ev["planning_to_recorded_goals"]
+    assert plan["windows"] == 4 and plan["horizon"] == 2 and plan["translation_error_mm_median"] >= 0
+    assert 0 <= plan["fraction_plan_energy_below_recorded"] <= 1
     res = runner.invoke(app, ["train", "encoder", "--store", store, "--out", str(tmp_path / "e"),
                               "--set", "encoder.dept=3"])
     assert res.exit_code == 2 and "encoder.dept" in res.output and "unknown field" in res.output

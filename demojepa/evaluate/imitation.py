@@ -349,9 +349,9 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
             [float(np.mean([r["energy_first_iter"] for r in planned])),
              float(np.mean([r["energy_last_iter"] for r in planned]))] if planned else None),
         # fraction of the demo walked through (goal index reached); `random` has no goals, so none
-        "progress_on_successes": _mean([r.get("progress") for r in records if r["success"] and r["method"] != "random"]),
-        "progress_on_failures": _mean([r.get("progress") for r in records if not r["success"] and r["method"] != "random"]),
-        "progress_per_method": {m: _mean([r.get("progress") for r in records if r["method"] == m])
+        "progress_on_successes": _mean([_progress(r) for r in records if r["success"] and r["method"] != "random"]),
+        "progress_on_failures": _mean([_progress(r) for r in records if not r["success"] and r["method"] != "random"]),
+        "progress_per_method": {m: _mean([_progress(r) for r in records if r["method"] == m])
                                 for m in methods if m != "random"},
     }
     if "oracle" in methods and "random" in methods:
@@ -370,6 +370,13 @@ def _rate(rs: list[dict]) -> dict:
     return {"rate": float(np.mean([r["success"] for r in rs])), "n": len(rs),
             "successes": int(sum(r["success"] for r in rs)),
             "steps_mean": float(np.mean([r.get("steps", 0) for r in rs]))}
+
+
+def _progress(r: dict) -> float | None:
+    """Fraction of the demo walked through: goal index reached / (N - Delta), 1 at the demo's end."""
+    if not r.get("source_length"):
+        return None
+    return min(1.0, r["final_index"] / max(1, r["source_length"] - r["delta"]))
 
 
 def _mean(xs) -> float | None:

@@ -10,6 +10,9 @@ episode of any other store):
 - **action sensitivity**: for held-out transitions, the energy `|F_wm(h_t, s_t, a) - h_{t+1}|` of the
   recorded action vs `random_actions` actions drawn from other held-out transitions (real actions,
   the wrong ones); the fraction of (transition, random action) comparisons the recorded action wins.
+- **planning to recorded goals**: CEM (the `plan` config) with the recording's own frame H steps
+  ahead as the goal: the planned H-step translation's distance (mm) from the recorded one, and how
+  often the plan scores below the recorded actions (the model preferring other actions).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from demojepa.config import PlanConfig
 from demojepa.data import DataError, StoreFrames
 from demojepa.train.stage0 import encode_source, load_stage0
 from demojepa.world_model import energy
@@ -34,7 +38,8 @@ def same_path(a: str | Path, b: str | Path) -> bool:
 
 
 def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
-                     random_actions: int = 16, seed: int = 0, device: torch.device | None = None,
+                     random_actions: int = 16, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
+                     device: torch.device | None = None,
                      progress: Callable[[int, int], None] | None = None) -> dict:
     device = device or torch.device("cpu")
     encoder, wm, meta = load_stage0(checkpoint, device)
@@ -92,6 +97,10 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             if progress and j % 16 == 0:
                 progress(len(rows) + j, 2 * len(rows))
 
+        plan_cfg = plan_cfg or PlanConfig()
+        # windows hold steps + 1 frames of one episode, so a goal H <= steps ahead stays inside it
+        planning = plan_to_recorded(wm, h, states, actions, rows, plan_cfg, plan_windows, rng, device) \
+            if plan_windows and plan_cfg.horizon <= steps else None
     if progress:
         progress(2 * len(rows), 2 * len(rows))
     per_step = [{"step": k + 1, "error": float(err[k]), "copy_last": float(copy[k]),
@@ -101,4 +110,28 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             "mean_ratio": float(np.mean([p["ratio"] for p in per_step])),
             "action_sensitivity": {"fraction_recorded_lower": wins / max(total, 1), "comparisons": total,
                                    "median_energy_ratio": float(np.median(ratios)) if ratios else float("nan")},
-            "world_model_step": meta.get("step")}
+            "planning_to_recorded_goals": planning, "world_model_step": meta.get("step")}
+
+
+def plan_to_recorded(wm, h, states, actions, rows, plan_cfg, n: int, rng, device) -> dict:
+    """CEM with the recording's own frame H steps ahead as the goal, on `n` held-out windows: how far
+    (mm) the planned translation over H steps is from the recorded one (against the recorded motion
+    itself), and how often CEM's plan scores a lower energy than the recorded actions (the model
+    preferring other actions than the demonstration's)."""
+    from demojepa.planning import CEMPlanner
+
+    H = plan_cfg.horizon
+    pick = rows[np.sort(rng.choice(len(rows), size=min(n, len(rows)), replace=False))]
+    planner = CEMPlanner(plan_cfg, wm, device)
+    errs, moved, lower = [], [], 0
+    for j, row in enumerate(pick):
+        goal = h[row + H].to(device)
+        res = planner.plan(h[row], states[row], goal, torch.Generator().manual_seed(j))
+        rec = actions[row:row + H]
+        e_rec = float(planner.energies(h[row], states[row], goal, rec[None])[0])
+        lower += res.energy < e_rec
+        errs.append(1e3 * float((res.actions[:, :3].sum(0) - rec[:, :3].sum(0)).norm()))
+        moved.append(1e3 * float(rec[:, :3].sum(0).norm()))
+    return {"windows": len(pick), "horizon": H, "translation_error_mm_median": float(np.median(errs)),
+            "recorded_translation_mm_median": float(np.median(moved)),
+            "fraction_plan_energy_below_recorded": lower / max(1, len(pick))}
