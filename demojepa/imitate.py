@@ -109,9 +109,6 @@ class TargetArm:
             if not np.isfinite(sim.data.qpos).all():
                 raise RuntimeError("the simulation diverged")
 
-    def close(self) -> None:
-        pass
-
 
 # ---------------------------------------------------------------------- goal sources
 class GoalSource:

@@ -7,8 +7,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from conftest import SMALL
-from demojepa.config import ImitateConfig, PlanConfig, load_config
+from demojepa.config import ImitateConfig, PlanConfig
 from demojepa.imitate import ImitationError, NaiveGoals, OracleGoals, TargetArm, imitate, step_limit
 from demojepa.planning import CEMPlanner, distance, project
 

@@ -169,7 +169,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import (DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, imitate)
+    from demojepa.imitate import DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, imitate
     from demojepa.planning import CEMPlanner
     from pipelines.camera import CameraSpec
 
@@ -227,7 +227,7 @@ def _failed(item: tuple[Context, Job], reason: str) -> dict:
 
 
 # ---------------------------------------------------------------------- the run
-def _identity(ctx: Context, jobs: list[Job]) -> dict:
+def _identity(ctx: Context) -> dict:
     return {"world_model": ctx.world_model, "predictor": ctx.predictor, "meanpool": ctx.meanpool,
             "pairs": ctx.pairs, "plan": ctx.config["plan"], "imitate": ctx.config["imitate"],
             "delta": ctx.delta, "seed": ctx.seed}
@@ -280,7 +280,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ident = _identity(ctx, jobs)
+    ident = _identity(ctx)
     run_file = out / "run.json"
     if run_file.exists():
         before = json.loads(run_file.read_text())
