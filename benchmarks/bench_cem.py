@@ -5,8 +5,8 @@
 For N in {50, 100, 200} samples and H in {1, 3}: the median wall time of one `CEMPlanner.plan` call
 (`--iterations` CEM iterations, one batched world-model rollout of all N sequences per iteration),
 over `--repeats` calls after a warm-up, i.e. the planning latency per executed action. In the same
-run, the same work with the N sequences rolled out one at a time (a Python loop over samples), and
-the speed-up of batching. Also the encoder cost per observed frame, and both models' parameter
+run, the same CEM with the N sequences rolled out one at a time (`PerSamplePlanner`), and the
+speed-up of batching. Also the encoder cost per observed frame, and both models' parameter
 counts, to set beside V-JEPA 2-AC's ~16 s per action (ViT-g encoder ~1 B + 300 M predictor, GPU).
 Prints one JSON object. Models are freshly initialised unless --checkpoint is given (latency does
 not depend on the weights).
@@ -23,7 +23,7 @@ import torch
 
 from demojepa.config import load_config
 from demojepa.encoder import VisionTransformer
-from demojepa.planning import CEMPlanner, distance
+from demojepa.planning import CEMPlanner
 from demojepa.world_model import WorldModel
 
 
@@ -37,18 +37,12 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def looped_plan(planner: CEMPlanner, z_t, s_t, goal, gen) -> None:
-    """CEM with the same sampling and elite update, but every sequence rolled out on its own."""
-    cfg = planner.cfg
-    M, S = planner.initial_mean(), planner._init_std.expand(cfg.horizon, 7).clone()
-    with torch.inference_mode():
-        for _ in range(cfg.iterations):
-            cand = M + S * torch.randn(cfg.samples, cfg.horizon, 7, generator=gen)
-            e = torch.stack([distance(planner.world_model.rollout(z_t, s_t, a[None])[:, -1], goal, cfg.distance)[0]
-                             for a in cand])
-            el = cand[torch.topk(e, cfg.elites, largest=False).indices]
-            M = cfg.momentum * M + (1 - cfg.momentum) * el.mean(0)
-            S = cfg.momentum * S + (1 - cfg.momentum) * el.std(0, unbiased=False)
+class PerSamplePlanner(CEMPlanner):
+    """The same CEM, with every sequence rolled out through the world model on its own."""
+
+    @torch.inference_mode()
+    def energies(self, z_t, s_t, goal, actions):
+        return torch.cat([super(PerSamplePlanner, self).energies(z_t, s_t, goal, a[None]) for a in actions])
 
 
 def main() -> None:
@@ -96,7 +90,8 @@ def main() -> None:
             row = {"samples": N, "horizon": H,
                    "ms_per_action": 1e3 * median_time(lambda: planner.plan(z_t, s_t, goal, gen), args.repeats)}
             if N == args.loop_samples:
-                loop_s = median_time(lambda: looped_plan(planner, z_t, s_t, goal, gen), max(1, args.repeats // 2))
+                looped = PerSamplePlanner(pc, wm)
+                loop_s = median_time(lambda: looped.plan(z_t, s_t, goal, gen), max(1, args.repeats // 2))
                 row["ms_per_action_per_sample_loop"] = 1e3 * loop_s
                 row["batched_speedup"] = loop_s * 1e3 / row["ms_per_action"]
             rows.append(row)

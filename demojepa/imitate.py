@@ -36,8 +36,9 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation, Slerp
 
-from demojepa.config import ImitateConfig, PlanConfig
-from demojepa.planning import CEMPlanner, PlanResult, distance, project
+from demojepa.config import ImitateConfig
+from demojepa.planning import CEMPlanner
+from demojepa.world_model import energy
 
 GOALS = ("demojepa", "demojepa-meanpool", "naive", "oracle", "random")
 
@@ -166,12 +167,6 @@ class RandomGoals(GoalSource):
         return z_t
 
 
-def random_plan(cfg: PlanConfig, generator: torch.Generator) -> PlanResult:
-    std = torch.tensor(cfg.init_std)
-    actions = project(std * torch.randn(cfg.horizon, 7, generator=generator), cfg)
-    return PlanResult(actions, [], float("nan"), std.expand(cfg.horizon, 7))
-
-
 # ---------------------------------------------------------------------- the loop
 @dataclass
 class StepLog:
@@ -223,17 +218,17 @@ def step_limit(source_length: int, delta: int, cfg: ImitateConfig) -> int:
     return limit
 
 
-def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, planner: CEMPlanner | None,
-            source_length: int, delta: int, cfg: ImitateConfig, plan_cfg: PlanConfig, seed: int = 0,
+def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, planner: CEMPlanner,
+            source_length: int, delta: int, cfg: ImitateConfig, seed: int = 0,
             on_step: Callable[[StepLog], None] | None = None) -> Rollout:
     """Run Algorithm 3 on `arm` (`observe`, `execute`, `success`); `encode(rgb) -> (N, D)` latents.
-    Returns the rollout; a failure inside (IK, physics) is a failed rollout with its reason."""
+    The goal counts as reached on the planner's own energy (`plan.distance`). Returns the rollout;
+    a failure inside (IK, physics) is a failed rollout with its reason."""
     limit = step_limit(source_length, delta, cfg)
     gen = torch.Generator().manual_seed(seed)
     out = Rollout(False, "step_limit", source_length=source_length, delta=delta)
     t0 = time.perf_counter()
-    if planner is not None:
-        planner.reset()
+    planner.reset()
     try:
         rgb, s = arm.observe()
         out.frames.append(rgb)
@@ -247,12 +242,12 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
             if goals.needs_planner:
                 plan = planner.plan(z, torch.as_tensor(s, dtype=torch.float32), goal, gen)
             else:
-                plan = random_plan(plan_cfg, gen)
+                plan = planner.random(gen)
             action = plan.actions[0].double().numpy()
             arm.execute(action)
             rgb, s = arm.observe()
             z_next = encode(rgb)
-            D = float(distance(z_next, goal, plan_cfg.distance))
+            D = float(energy(z_next, goal, planner.cfg.distance))
             waited += 1
             advanced = D < cfg.epsilon or (cfg.patience > 0 and waited >= cfg.patience)
             if advanced:

@@ -24,17 +24,7 @@ from dataclasses import dataclass, field
 import torch
 
 from demojepa.config import PlanConfig
-
-
-def distance(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1") -> torch.Tensor:
-    """Latent distance per sequence: mean |z_pred - goal| (`l1`) or mean (z_pred - goal)^2 (`l2`)
-    over tokens and channels; (..., N, D) against (N, D) -> (...)."""
-    diff = z_pred - goal
-    if kind == "l1":
-        return diff.abs().mean(dim=(-2, -1))
-    if kind == "l2":
-        return diff.square().mean(dim=(-2, -1))
-    raise ValueError(f"unknown distance {kind!r} (l1, l2)")
+from demojepa.world_model import energy
 
 
 def project(actions: torch.Tensor, cfg: PlanConfig) -> torch.Tensor:
@@ -64,6 +54,7 @@ class PlanResult:
 
 class CEMPlanner:
     """CEM on a world model exposing `rollout(z_t, s_t, actions (B, H, 7)) -> (B, H, N, D)`.
+    `energies` is the one place that calls the world model (a subclass may change how).
 
     `plan` is deterministic given `generator`. With `warm_start`, the next call starts its mean from
     this call's plan shifted by one step (receding horizon); `reset()` forgets it."""
@@ -87,11 +78,20 @@ class CEMPlanner:
             return torch.cat([self._previous[1:], torch.zeros(1, 7)])
         return torch.zeros(H, 7)
 
+    def sample(self, M: torch.Tensor, S: torch.Tensor, n: int, generator: torch.Generator | None) -> torch.Tensor:
+        """n sequences (n, H, 7) from N(M, diag(S^2)), projected into the bounds."""
+        return project(M + S * torch.randn(n, *M.shape, generator=generator), self.cfg)
+
+    def random(self, generator: torch.Generator | None = None) -> PlanResult:
+        """One sequence from the initial distribution, no world model: the random-action floor."""
+        S = self._init_std.expand(self.cfg.horizon, 7)
+        return PlanResult(self.sample(torch.zeros(self.cfg.horizon, 7), S, 1, generator)[0], [], float("nan"), S)
+
     @torch.inference_mode()
     def energies(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Energy of each action sequence (B, H, 7) -> (B,): one batched rollout, final frame only."""
         z_pred = self.world_model.rollout(z_t, s_t, actions.to(self.device))[:, -1]
-        return distance(z_pred, goal, self.cfg.distance).float().cpu()
+        return energy(z_pred, goal, self.cfg.distance).float().cpu()
 
     @torch.inference_mode()
     def plan(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,
@@ -103,8 +103,7 @@ class CEMPlanner:
         M, S = self.initial_mean(), self._init_std.expand(cfg.horizon, 7).clone()
         history = []
         for _ in range(cfg.iterations):
-            noise = torch.randn(cfg.samples, cfg.horizon, 7, generator=generator)
-            candidates = project(M + S * noise, cfg)
+            candidates = self.sample(M, S, cfg.samples, generator)
             e = self.energies(z_t, s_t, goal, candidates)
             elite_idx = torch.topk(e, cfg.elites, largest=False).indices
             elites = candidates[elite_idx]

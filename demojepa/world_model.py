@@ -202,6 +202,12 @@ def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta
     raise ValueError(f"unknown latent loss {kind!r} (l1, smooth_l1)")
 
 
-def energy(z_pred: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-    """L1 energy per sequence: mean |z_pred - goal| over tokens and channels; (B, N, D), (N, D) -> (B,)."""
-    return (z_pred - goal).abs().mean(dim=(-2, -1))
+def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1") -> torch.Tensor:
+    """Energy (latent distance) per sequence over tokens and channels: mean |z_pred - goal| (`l1`,
+    V-JEPA 2-AC and the paper) or mean (z_pred - goal)^2 (`l2`); (..., N, D) against (N, D) -> (...)."""
+    diff = z_pred - goal
+    if kind == "l1":
+        return diff.abs().mean(dim=(-2, -1))
+    if kind == "l2":
+        return diff.square().mean(dim=(-2, -1))
+    raise ValueError(f"unknown energy {kind!r} (l1, l2)")

@@ -9,7 +9,8 @@ from typer.testing import CliRunner
 
 from demojepa.config import ImitateConfig, PlanConfig
 from demojepa.imitate import ImitationError, NaiveGoals, OracleGoals, TargetArm, imitate, step_limit
-from demojepa.planning import CEMPlanner, distance, project
+from demojepa.planning import CEMPlanner, project
+from demojepa.world_model import energy
 
 N_TOK, DIM = 4, 6
 
@@ -40,7 +41,7 @@ def test_cem_finds_the_minimum_of_a_quadratic_energy():
     assert res.actions.shape == (1, 7)
     assert torch.allclose(res.actions[0], a_star, atol=2e-3), res.actions
     assert res.energies[-1] < 0.01 * res.energies[0]          # the energy falls over the iterations
-    assert res.energy < float(distance(z_t + wm.effect(torch.zeros(7)), goal, "l2"))
+    assert res.energy < float(energy(z_t + wm.effect(torch.zeros(7)), goal, "l2"))
     # horizon 2: only the sum of the two steps matters to the final frame
     res2 = CEMPlanner(cfg.model_copy(update={"horizon": 2}), wm).plan(z_t, torch.zeros(7), goal,
                                                                        torch.Generator().manual_seed(0))
@@ -91,8 +92,7 @@ def _loop(gain, cfg: ImitateConfig, length=8):
     plan = PlanConfig(horizon=1, samples=64, elites=8, iterations=4, init_std=(0.02, 0, 0, 0, 0, 0, 0),
                       freeze_rotation=True)
     encode = lambda x: torch.full((N_TOK, DIM), float(x))  # noqa: E731
-    return imitate(PointArm(gain), encode, NaiveGoals(z_s, 1), CEMPlanner(plan, PointWorldModel()), length, 1,
-                   cfg, plan)
+    return imitate(PointArm(gain), encode, NaiveGoals(z_s, 1), CEMPlanner(plan, PointWorldModel()), length, 1, cfg)
 
 
 def test_goal_advances_exactly_when_the_distance_is_below_epsilon():
@@ -119,7 +119,7 @@ def test_a_crashing_arm_is_a_failed_rollout_with_its_reason():
     z_s = torch.zeros(6, N_TOK, DIM)
     plan = PlanConfig(horizon=1, samples=8, elites=2, iterations=1)
     r = imitate(Diverging(), lambda x: torch.zeros(N_TOK, DIM), NaiveGoals(z_s, 1), CEMPlanner(plan, PointWorldModel()),
-                6, 1, ImitateConfig(), plan)
+                6, 1, ImitateConfig())
     assert not r.success and r.reason == "error:RuntimeError:the simulation diverged" and r.steps == 0
 
 

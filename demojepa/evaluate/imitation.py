@@ -63,9 +63,9 @@ class Context:
     meanpool: str | None
     pairs: str
     config: dict
-    delta: int
     out: str
     seed: int
+    threads: int = 0                 # torch threads per worker (0: leave torch's default)
 
 
 # ---------------------------------------------------------------------- inputs
@@ -110,13 +110,23 @@ def load_models(ctx: Context, device=None) -> dict:
     return out
 
 
-def held_out_jobs(pairs_path: str, wm_meta: dict, split: SplitConfig, suites: tuple[str, ...], methods: list[str],
+def predictor_delta_and_split(models: dict, cfg: DemoJepaConfig) -> tuple[int, SplitConfig]:
+    """Delta = the predictors' `stage1.n` and the task split of their runs (the config's without
+    a predictor); predictors trained with different n are refused."""
+    metas = [models[k] for k in ("predictor_meta", "meanpool_meta") if k in models]
+    if not metas:
+        return cfg.stage1.n, cfg.split
+    ns = sorted({int(m["stage1"]["n"]) for m in metas})
+    if len(ns) > 1:
+        raise ImitationError(f"the predictors were trained with different n ({ns[0]} and {ns[1]})")
+    return ns[0], config_from_dict(metas[0]["config"]).split
+
+
+def held_out_jobs(pairs, wm_meta: dict, split: SplitConfig, suites: tuple[str, ...], methods: list[str],
                   episodes: int, tasks: list[str] | None, videos: int) -> list[Job]:
     """Up to `episodes` held-out scenes per task of the chosen suites, every method on each."""
     from demojepa.evaluate.world_model import same_path
-    from pipelines.pairs import open_pairs
 
-    pairs = open_pairs(pairs_path)
     if pairs.target.attrs.get("robot") != wm_meta.get("robot"):
         raise ImitationError(f"the world model drives a {wm_meta.get('robot')}; the pairs' target arm is "
                              f"{pairs.target.attrs.get('robot')}")
@@ -127,7 +137,7 @@ def held_out_jobs(pairs_path: str, wm_meta: dict, split: SplitConfig, suites: tu
     known = sorted(set(str(t) for t in meta["task"]))
     for t in tasks or []:
         if t not in known:
-            raise ImitationError(f"task {t!r} has no pairs in {pairs_path}; its tasks: {', '.join(known)}")
+            raise ImitationError(f"task {t!r} has no pairs in {pairs.store.path}; its tasks: {', '.join(known)}")
     per_task: dict[str, list[int]] = defaultdict(list)
     for p in range(pairs.n_pairs):
         task = str(meta["task"][p])
@@ -140,7 +150,7 @@ def held_out_jobs(pairs_path: str, wm_meta: dict, split: SplitConfig, suites: tu
                                  f"but the scene is {task!r}")
         per_task[task].append(p)
     if not per_task:
-        raise ImitationError(f"no held-out scene of suite(s) {list(suites)} in {pairs_path} "
+        raise ImitationError(f"no held-out scene of suite(s) {list(suites)} in {pairs.store.path} "
                              f"(tasks there: {', '.join(known)}; suites by the predictor's split)")
     jobs = []
     for task in sorted(per_task):
@@ -174,18 +184,18 @@ def run_job(item: tuple[Context, Job]) -> dict:
     from pipelines.camera import CameraSpec
 
     ctx, job = item
-    if os.environ.get("DJEPA_WORKER") == "1":
-        torch.set_num_threads(1)
+    if ctx.threads:
+        torch.set_num_threads(ctx.threads)
     st = _worker_state(ctx)
     cfg = config_from_dict(ctx.config)
     models, pairs = st["models"], st["pairs"]
+    delta, _ = predictor_delta_and_split(models, cfg)
     encoder, wm = models["encoder"], models["world_model"]
     pair = pairs.pair(job.pair)
     ss = pairs.source.episode_slice(job.source_episode)
     src = pairs.source.frames("rgb", ss.start, ss.stop)
     with torch.inference_mode():
         z_s = encoder.latents(torch.from_numpy(src)[None])[0]
-    delta = ctx.delta
     if job.method == "demojepa":
         goals = DreamerGoals(models["predictor"], z_s, delta)
     elif job.method == "demojepa-meanpool":
@@ -210,8 +220,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
             return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
 
     planner = CEMPlanner(cfg.plan, wm)
-    rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, cfg.plan,
-                      seed=ctx.seed + job.pair)
+    rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, seed=ctx.seed + job.pair)
     record = {**asdict(job), **rollout.summary(), "log": [asdict(s) for s in rollout.log]}
     if job.video and rollout.frames:
         from pipelines.video import side_by_side, write_mp4
@@ -227,10 +236,10 @@ def _failed(item: tuple[Context, Job], reason: str) -> dict:
 
 
 # ---------------------------------------------------------------------- the run
-def _identity(ctx: Context) -> dict:
+def _identity(ctx: Context, delta: int) -> dict:
     return {"world_model": ctx.world_model, "predictor": ctx.predictor, "meanpool": ctx.meanpool,
             "pairs": ctx.pairs, "plan": ctx.config["plan"], "imitate": ctx.config["imitate"],
-            "delta": ctx.delta, "seed": ctx.seed}
+            "delta": delta, "seed": ctx.seed}
 
 
 def _read_done(path: Path) -> dict[str, dict]:
@@ -251,36 +260,27 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
                    predictor: str | None = None, meanpool: str | None = None, tasks: list[str] | None = None,
                    videos: int = 1, seed: int = 0, progress: Callable[[dict], None] | None = None) -> dict:
     """Run (or resume) the evaluation; returns the summary written to `out/results.json`."""
-    from demojepa.checkpoint import load_model
     from pipelines.workers import OrderedPool
 
     suites = suites_of(suite)
     check_methods(methods, predictor, meanpool)
     if episodes < 1:
         raise ImitationError(f"episodes must be >= 1, got {episodes}")
-    _, wm_meta = load_model(world_model, "world_model")
-    pred_meta = load_model(predictor, "dreamer")[1] if predictor else (
-        load_model(meanpool, "dreamer")[1] if meanpool else None)
-    split = config_from_dict(pred_meta["config"]).split if pred_meta else cfg.split
-    delta = int(pred_meta["stage1"]["n"]) if pred_meta else cfg.stage1.n
-    if predictor and meanpool:
-        n_mp = int(load_model(meanpool, "dreamer")[1]["stage1"]["n"])
-        if n_mp != delta:
-            raise ImitationError(f"the predictors were trained with different n ({delta} and {n_mp})")
-    jobs = held_out_jobs(pairs, wm_meta, split, suites, methods, episodes, tasks, videos)
     ctx = Context(str(world_model), predictor and str(predictor), meanpool and str(meanpool), str(pairs),
-                  cfg.to_dict(), delta, str(out), seed)
-    load_models(ctx)  # fail here, not in every worker, on mismatched stages
-    from pipelines.pairs import open_pairs
-
-    p = open_pairs(pairs)
+                  cfg.to_dict(), str(out), seed, threads=1 if workers > 1 else 0)
+    # load (and check) the models here, once: mismatched stages fail before any rollout, and the
+    # in-process pool of `workers = 1` reuses them
+    st = _worker_state(ctx)
+    delta, split = predictor_delta_and_split(st["models"], cfg)
+    jobs = held_out_jobs(st["pairs"], st["models"]["wm_meta"], split, suites, methods, episodes, tasks, videos)
+    source = st["pairs"].source
     for j in {j.pair: j for j in jobs}.values():  # the step limit must let every demo finish
-        ss = p.source.episode_slice(j.source_episode)
+        ss = source.episode_slice(j.source_episode)
         step_limit(ss.stop - ss.start, delta, cfg.imitate)
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ident = _identity(ctx)
+    ident = _identity(ctx, delta)
     run_file = out / "run.json"
     if run_file.exists():
         before = json.loads(run_file.read_text())
@@ -294,8 +294,6 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
     done = _read_done(log_path)
     todo = [j for j in jobs if j.key not in done]
     results = {j.key: done[j.key] for j in jobs if j.key in done}
-    if workers > 1:
-        os.environ["DJEPA_WORKER"] = "1"  # spawned workers inherit it: one thread each
     pool = OrderedPool(run_job, _failed, workers=min(workers, max(1, len(todo))))
     state = {"done": len(results), "total": len(jobs), "success": sum(r["success"] for r in results.values())}
     if progress:
@@ -317,7 +315,6 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
                         progress({**state, "last": {k: record.get(k) for k in ("method", "task", "success", "reason")}})
     finally:
         pool.close()
-        os.environ.pop("DJEPA_WORKER", None)
     summary = summarise([results[j.key] for j in jobs], methods, split)
     summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
                     "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
@@ -351,9 +348,11 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
         # fraction of the demo walked through (goal index reached); `random` has no goals, so none
         "progress_on_successes": _mean([_progress(r) for r in records if r["success"] and r["method"] != "random"]),
         "progress_on_failures": _mean([_progress(r) for r in records if not r["success"] and r["method"] != "random"]),
-        "progress_per_method": {m: _mean([_progress(r) for r in records if r["method"] == m])
-                                for m in methods if m != "random"},
     }
+    per_method = {m: {"progress": None if m == "random" else _mean([_progress(r) for r in rs]),
+                      "distance_mean": _mean([r.get("distance_mean") for r in rs]),
+                      "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")])}
+                  for m in methods if (rs := [r for r in records if r["method"] == m])}
     if "oracle" in methods and "random" in methods:
         sanity["oracle_minus_random_per_task"] = {
             t: per_task[t]["oracle"]["rate"] - per_task[t]["random"]["rate"]
@@ -361,7 +360,7 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
     reasons = defaultdict(lambda: defaultdict(int))
     for r in records:
         reasons[r["method"]][str(r["reason"]).split(":")[0]] += 1
-    return {"per_task": per_task, "suites": suites, "sanity": sanity,
+    return {"per_task": per_task, "suites": suites, "per_method": per_method, "sanity": sanity,
             "reasons": {m: dict(v) for m, v in reasons.items()}, "rollouts": len(records),
             "videos": sorted(r["video"] for r in records if r.get("video"))}
 
