@@ -2,7 +2,9 @@
 
 Frames are resized to `size` x `size` (area interpolation) and kept as uint8 (T, H, W, 3); `to_tensor`
 makes float32 (T, 3, H, W) in [0, 1]. Episodes are grouped by task: alignment pairs only episodes of
-the same task.
+the same task. Where the store records `state`, an episode also carries its tool state (T, 4):
+position xyz (world frame, metres) and gripper (0 open .. 1 closed), the training target of the
+aligner's tool-state head (never an input: alignment itself sees frames only).
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ class Episode:
     index: int  # episode index in its store
     task: str
     frames: np.ndarray  # (T, size, size, 3) uint8
+    state: np.ndarray | None = None  # (T, 4) float32: tool xyz (world, m), gripper 0..1; None if not recorded
 
 
-def load_episodes(path: str, size: int = 48, key: str = "rgb", tasks: set[str] | None = None,
+def load_episodes(path: str, size: int = 64, key: str = "rgb", tasks: set[str] | None = None,
                   min_frames: int = 4) -> list[Episode]:
     """Every (successful) episode of the store at `path`, resized; episodes shorter than `min_frames`
     or of constant frames are an error (no alignment can be meaningful there)."""
@@ -42,7 +45,11 @@ def load_episodes(path: str, size: int = 48, key: str = "rgb", tasks: set[str] |
             raise ValueError(f"{path} episode {i} has {len(frames)} frames; alignment needs at least {min_frames}")
         if np.ptp(frames.reshape(len(frames), -1).astype(np.int16), axis=0).max() == 0:
             raise ValueError(f"{path} episode {i} is constant (every frame identical): nothing to align")
-        out.append(Episode(path, i, task, frames))
+        state = None
+        if "state" in store.keys:
+            st = store.frames("state", sl.start, sl.stop)
+            state = np.concatenate([st[:, :3], st[:, 6:7]], 1).astype(np.float32)
+        out.append(Episode(path, i, task, frames, state))
     return out
 
 

@@ -1,6 +1,7 @@
 """`djepa data align`: pair the episodes of two stores (same tasks, recorded independently) with GTCC.
 
-Trains the aligner on both stores' episodes (or loads `model`), embeds every episode, and for every
+Trains the aligner on both stores' episodes (frames, and their recorded tool state as a training
+target of the tool-state head), or loads `model`; embeds every episode from its frames, and for every
 (source episode, target episode) of a task aligns them with monotone DTW, writing a pairs store
 (`pipelines.pairs`, method `gtcc`): `frame_map` target -> source, `confidence` per target frame, and
 `progress` (0 -> 1) of each target frame. A rerun with the same settings skips pairs already written.
@@ -43,11 +44,13 @@ def check_stores(src: str, tgt: str, need_training: bool) -> tuple[EpisodeStore,
 
 def align_stores(src: str, tgt: str, out: str, *, cfg: AlignerConfig | None = None, model_path: str | None = None,
                  save_model: str | None = None, steps: int = 1000, seed: int = 0, overwrite: bool = False,
-                 progress=None) -> dict:
+                 alignment: dict | None = None, progress=None) -> dict:
+    """Pairs store `out` of every (source, target) episode pair of each shared task; with `model_path`,
+    `alignment` {field: value} may change the alignment-only settings (`ALIGNMENT_FIELDS`)."""
     t0 = time.perf_counter()
     s, t, tasks = check_stores(src, tgt, need_training=model_path is None)
     if model_path:
-        models = load_aligners(model_path)
+        models = load_aligners(model_path, alignment)
         cfg = next(iter(models.values())).cfg
     else:
         cfg = cfg or AlignerConfig()

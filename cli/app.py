@@ -400,24 +400,35 @@ def _training_progress(bar, steps: int, label: str):
     return on_event
 
 
-def _aligner_config(size, dim, temperature, mixture, window, per_task=True):
+def _aligner_config(size, dim, temperature, mixture, window, per_task=True, overrides: list[str] = ()):
+    """(AlignerConfig of the options and `--set field=value` overrides, the overrides as a dict: what a
+    saved `--model` may take)."""
     from alignment.model import AlignerConfig
 
-    if size < 16 or dim < 2 or temperature <= 0 or mixture < 1 or window < 1 or window % 2 == 0:
-        fail("aligner settings: --size >= 16, --dim >= 2, --temperature > 0, --mixture >= 1, odd --window >= 1")
-    return AlignerConfig(size=size, dim=dim, temperature=temperature, mixture=mixture, window=window,
-                         per_task=per_task)
+    fields = dict(size=size, dim=dim, temperature=temperature, mixture=mixture, window=window, per_task=per_task)
+    explicit = {}
+    for o in overrides:
+        if "=" not in o:
+            fail(f"--set expects field=value, got {o!r}")
+        k, v = o.split("=", 1)
+        explicit[k.strip()] = v.strip()
+    try:
+        return AlignerConfig().replace({**fields, **explicit}), explicit
+    except ValueError as e:
+        fail(str(e))
 
 
 # Options shared by `data align` and `data align-eval` (defaults = alignment.model.AlignerConfig's).
 _ALIGN_MODEL = typer.Option(None, "--model", help="Use this trained aligner instead of training one.")
 _ALIGN_STEPS = typer.Option(1000, help="Training steps.")
-_ALIGN_SIZE = typer.Option(48, help="Frames are resized to SIZE x SIZE for the aligner.")
+_ALIGN_SIZE = typer.Option(64, help="Frames are resized to SIZE x SIZE for the aligner.")
 _ALIGN_DIM = typer.Option(32, help="Embedding dimension.")
 _ALIGN_TEMPERATURE = typer.Option(0.1, help="Soft nearest-neighbour temperature.")
 _ALIGN_MIXTURE = typer.Option(2, help="GTCC mixture components of the matching distribution (1 = TCC).")
 _ALIGN_WINDOW = typer.Option(5, help="Frames of context of the learned drop (odd).")
 _ALIGN_PER_TASK = typer.Option(True, "--per-task/--shared", help="One aligner per task, or one shared by all tasks.")
+_ALIGN_SET = typer.Option([], "--set", help="Any other aligner setting (alignment.model.AlignerConfig), e.g. "
+                          "--set state_weight=0 --set progress_cost=3 (repeatable).")
 
 
 @data_app.command("align")
@@ -429,7 +440,7 @@ def data_align(
     save_model: Optional[Path] = typer.Option(None, "--save-model", help="Save the trained aligner here (.pt)."),
     steps: int = _ALIGN_STEPS, size: int = _ALIGN_SIZE, dim: int = _ALIGN_DIM,
     temperature: float = _ALIGN_TEMPERATURE, mixture: int = _ALIGN_MIXTURE, window: int = _ALIGN_WINDOW,
-    per_task: bool = _ALIGN_PER_TASK,
+    per_task: bool = _ALIGN_PER_TASK, overrides: list[str] = _ALIGN_SET,
     seed: int = typer.Option(0, help="Training seed."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a pairs store made with other settings."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
@@ -439,7 +450,7 @@ def data_align(
     from alignment.stage import align_stores
     from pipelines.store import StoreError
 
-    cfg = _aligner_config(size, dim, temperature, mixture, window, per_task)
+    cfg, explicit = _aligner_config(size, dim, temperature, mixture, window, per_task, overrides)
     try:
         _check_writable(out_path)
         with _progress("aligning") as bar:
@@ -447,7 +458,7 @@ def data_align(
 
             result = align_stores(str(src), str(tgt), str(out_path), cfg=cfg, model_path=str(model) if model else None,
                                   save_model=str(save_model) if save_model else None, steps=steps, seed=seed,
-                                  overwrite=overwrite, progress=on_event)
+                                  overwrite=overwrite, alignment=explicit if model else None, progress=on_event)
     except (StoreError, ValueError, OSError) as e:
         fail(str(e))
     if as_json:
@@ -464,8 +475,12 @@ def data_align_eval(
     warps: int = typer.Option(1, help="Random time warps (with pauses) per pair."),
     size: int = _ALIGN_SIZE, dim: int = _ALIGN_DIM,
     temperature: float = _ALIGN_TEMPERATURE, mixture: int = _ALIGN_MIXTURE, window: int = _ALIGN_WINDOW,
-    per_task: bool = _ALIGN_PER_TASK,
-    seed: int = typer.Option(0, help="Seed of training and warps."),
+    per_task: bool = _ALIGN_PER_TASK, overrides: list[str] = _ALIGN_SET,
+    holdout: float = typer.Option(0.0, help="Fraction of each task's pairs held out of training and scored "
+                                  "(0: train on every episode it aligns, as `data align` does)."),
+    save_model: Optional[Path] = typer.Option(None, "--save-model", help="Save the trained aligner here (.pt); "
+                                              "re-score it with --model and --set context=... / step_penalty=..."),
+    seed: int = typer.Option(0, help="Seed of training, warps and the held-out split."),
     task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Only these tasks (repeat). Default: all."),
     as_json: bool = typer.Option(False, "--json", help="Print the full JSON report."),
 ):
@@ -474,13 +489,15 @@ def data_align_eval(
     from alignment.evaluate import METHODS, align_eval
     from pipelines.store import StoreError
 
-    cfg = _aligner_config(size, dim, temperature, mixture, window, per_task)
+    cfg, explicit = _aligner_config(size, dim, temperature, mixture, window, per_task, overrides)
     try:
         with _progress("align-eval") as bar:
             on_event = _training_progress(bar, steps, "evaluate")
 
             result = align_eval(str(pairs), cfg=cfg, model_path=str(model) if model else None, steps=steps,
-                                warps=warps, seed=seed, tasks=list(task) if task else None, progress=on_event)
+                                warps=warps, seed=seed, tasks=list(task) if task else None, holdout=holdout,
+                                save_model=str(save_model) if save_model else None,
+                                alignment=explicit if model else None, progress=on_event)
     except (StoreError, ValueError, OSError) as e:
         fail(str(e))
     if as_json:

@@ -15,23 +15,26 @@ from alignment.train import train_aligner  # noqa: E402
 from alignment.warps import random_warp  # noqa: E402
 
 
-def square_video(n: int, colour, background, rng, size: int = 32) -> np.ndarray:
-    """A square moving along a curved path at a varying speed (a toy 'demonstration')."""
+def square_video(n: int, colour, background, rng, size: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """A square moving along a curved path at a varying speed (a toy 'demonstration'): frames and the
+    square's 'tool state' (x, y in [0, 1], 0, 0)."""
     speed = np.cumsum(rng.uniform(0.5, 1.5, n))
     t = (speed - speed[0]) / (speed[-1] - speed[0])
     frames = np.empty((n, size, size, 3), np.uint8)
     frames[:] = background
+    state = np.zeros((n, 4), np.float32)
     for k, s in enumerate(t):
         x, y = int(4 + s * (size - 12)), int(4 + (size - 12) * (0.5 + 0.4 * np.sin(3 * s)))
         frames[k, y:y + 6, x:x + 6] = colour
-    return frames
+        state[k, :2] = x / size, y / size
+    return frames, state
 
 
 @pytest.fixture(scope="module")
 def toy():
     rng = np.random.default_rng(0)
-    a = [Episode("a", i, "toy", square_video(int(rng.integers(24, 34)), (230, 40, 40), (40, 40, 40), rng)) for i in range(4)]
-    b = [Episode("b", i, "toy", square_video(int(rng.integers(24, 34)), (40, 220, 60), (90, 90, 120), rng)) for i in range(4)]
+    a = [Episode("a", i, "toy", *square_video(int(rng.integers(24, 34)), (230, 40, 40), (40, 40, 40), rng)) for i in range(4)]
+    b = [Episode("b", i, "toy", *square_video(int(rng.integers(24, 34)), (40, 220, 60), (90, 90, 120), rng)) for i in range(4)]
     cfg = AlignerConfig(size=32, dim=16, width=16)
     model, losses = train_aligner(a, b, cfg, steps=150, seed=0)
     return a, b, cfg, model, losses
@@ -39,7 +42,8 @@ def toy():
 
 def test_cycle_consistency_loss_decreases(toy):
     *_, losses = toy
-    assert np.mean(losses[-20:]) < 0.6 * np.mean(losses[:20])
+    for key in ("cycle", "total"):  # the GTCC term on its own, and with the progress / tool-state heads
+        assert np.mean(losses[key][-20:]) < 0.6 * np.mean(losses[key][:20]), key
 
 
 def test_warped_episode_is_aligned_back_to_itself_within_a_frame(toy):
@@ -154,3 +158,72 @@ def test_bad_input_is_refused(stores, tmp_path):
                  cfg=AlignerConfig(size=32, dim=16, width=16))
     with pytest.raises(ValueError, match="needs exact"):
         align_eval(str(tmp_path / "g.zarr"), steps=2)
+
+
+def test_held_out_pairs_are_a_seeded_per_task_split():
+    from alignment.evaluate import held_out_pairs
+
+    tasks = ["a"] * 10 + ["b"] * 4
+    held = held_out_pairs(tasks, 0.3, seed=0)
+    assert held == held_out_pairs(tasks, 0.3, seed=0)  # deterministic
+    assert sum(tasks[i] == "a" for i in held) == 3 and sum(tasks[i] == "b" for i in held) == 1
+    assert held_out_pairs(tasks, 0.0, seed=0) == set()
+    with pytest.raises(ValueError, match="fewer than two training episodes"):
+        held_out_pairs(["a", "a"], 0.5, seed=0)
+
+
+def test_aligner_settings_name_the_field():
+    cfg = AlignerConfig().replace({"state_weight": "0", "per_task": "false", "size": "32"})
+    assert cfg.state_weight == 0.0 and cfg.per_task is False and cfg.size == 32
+    with pytest.raises(ValueError, match="unknown aligner setting 'stat_weight'.*state_weight"):
+        AlignerConfig().replace({"stat_weight": 1})
+    with pytest.raises(ValueError, match="window=4"):
+        AlignerConfig().replace({"window": 4})
+    with pytest.raises(ValueError, match="expects a float"):
+        AlignerConfig().replace({"step_penalty": "lots"})
+
+
+def test_the_step_penalty_keeps_a_steady_pace_where_costs_are_flat():
+    rng = np.random.default_rng(0)
+    flat = rng.uniform(0, 1e-3, (12, 12))  # nothing tells the frames apart
+    diagonal = [(k, k) for k in range(12)]
+    assert dtw_path(flat, step_penalty=0.0) != diagonal  # plain DTW wanders through the noise
+    assert dtw_path(flat, step_penalty=0.1) == diagonal  # with the penalty: a steady pace
+    truth = np.array([0, 1, 2, 2, 2, 3, 4])  # target frames 2-4 show one source moment (a pause)
+    cost = np.ones((7, 5))
+    cost[np.arange(7), truth] = 0.0
+    assert np.array_equal(frame_map(dtw_path(cost, step_penalty=0.1), 7), truth)  # evidence beats the penalty
+
+
+def test_the_tool_state_head_reads_the_state_off_unseen_frames(toy):
+    a, b, cfg, model, _ = toy
+    rng = np.random.default_rng(5)
+    frames, state = square_video(30, (230, 40, 40), (40, 40, 40), rng)  # an episode it never saw
+    pred = model.embed(to_tensor(frames)).state
+    for k in (0, 1):  # standardised x, y against the true position: same order
+        assert np.corrcoef(pred[:, k], state[:, k])[0, 1] > 0.9
+
+
+def test_cli_align_eval_saves_and_rescores_a_model(stores, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from cli.app import app
+
+    runner = CliRunner()
+    common = ["data", "align-eval", "--pairs", str(stores / "rt_pairs.zarr"), "--json"]
+    res = runner.invoke(app, [*common, "--steps", "5", "--size", "32", "--dim", "16", "--set", "width=16",
+                              "--save-model", str(tmp_path / "a.pt")])
+    assert res.exit_code == 0, res.output
+    first = json.loads(res.stdout[res.stdout.index("{"):])
+    assert first["config"]["width"] == 16 and first["pairs_evaluated"] == 2 and (tmp_path / "a.pt").exists()
+    res = runner.invoke(app, [*common, "--model", str(tmp_path / "a.pt"), "--set", "step_penalty=0",
+                              "--set", "context=0"])
+    assert res.exit_code == 0, res.output
+    again = json.loads(res.stdout[res.stdout.index("{"):])
+    assert again["config"]["step_penalty"] == 0 and again["config"]["width"] == 16  # the model's own settings kept
+    res = runner.invoke(app, [*common, "--model", str(tmp_path / "a.pt"), "--set", "dim=8"])
+    assert res.exit_code == 2 and "cannot change" in res.output
+    res = runner.invoke(app, [*common, "--set", "contxt=2"])
+    assert res.exit_code == 2 and "unknown aligner setting 'contxt'" in res.output
