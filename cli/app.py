@@ -931,8 +931,8 @@ def quickstart(
 
 def _quickstart_align(out_dir: Path, store: str, tasks_: list[str], episodes: int, workers: int) -> dict:
     """Independent UR5e demos of the same tasks (other seeds, timing randomised: speed and pauses),
-    paired with the Panda's episodes by a GTCC aligner trained on both (a short run: 100 steps; the
-    aligner is not at its accuracy goals yet, README "Measured")."""
+    paired with the Panda's episodes by a GTCC aligner trained on both (a smoke run: 100 steps on six
+    episodes per arm; the README's alignment figures take 2000 steps on ten per task)."""
     from alignment.stage import align_stores
     from pipelines.generate import GenerateConfig, generate
 
