@@ -97,6 +97,10 @@ def align(z_target: np.ndarray, z_source: np.ndarray, tau: float = 0.1, drop_tar
 
 
 def align_embedded(target, source, cfg):
-    """`align` for two `Embedded` episodes with the aligner's settings."""
-    return align(target.z, source.z, cfg.temperature, target.drop, target.progress, source.progress, cfg.progress_cost,
-                 target.state, source.state, cfg.state_cost, cfg.step_penalty)
+    """`align` for two `Embedded` episodes with the aligner's settings (a head trained with weight 0
+    adds no cost)."""
+    # a head trained with weight 0 predicts nothing: its cost term is off
+    progress_cost = cfg.progress_cost if cfg.progress_weight > 0 else 0.0
+    state_cost = cfg.state_cost if cfg.state_weight > 0 else 0.0
+    return align(target.z, source.z, cfg.temperature, target.drop, target.progress, source.progress, progress_cost,
+                 target.state, source.state, state_cost, cfg.step_penalty)

@@ -44,7 +44,7 @@ def _standardised_states(episodes: list[Episode]) -> dict[int, torch.Tensor]:
     missing = sorted({e.store for e in episodes if e.state is None})
     if missing:
         raise ValueError(f"{', '.join(missing)} records no `state`; the aligner's tool-state head needs it "
-                         "(set state_weight to 0 to train without it)")
+                         "(`--set state_weight=0` trains without it)")
     pooled = np.concatenate([e.state for e in episodes])
     mean, std = pooled.mean(0), np.maximum(pooled.std(0), 1e-3)
     return {id(e): torch.as_tensor((e.state - mean) / std, dtype=torch.float32) for e in episodes}

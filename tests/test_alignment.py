@@ -227,3 +227,16 @@ def test_cli_align_eval_saves_and_rescores_a_model(stores, tmp_path):
     assert res.exit_code == 2 and "cannot change" in res.output
     res = runner.invoke(app, [*common, "--set", "contxt=2"])
     assert res.exit_code == 2 and "unknown aligner setting 'contxt'" in res.output
+
+
+def test_a_head_trained_with_weight_zero_adds_no_alignment_cost():
+    from alignment.model import Embedded
+
+    rng = np.random.default_rng(3)
+    z = np.cumsum(rng.normal(size=(20, 4)), 0)
+    junk = Embedded(z, np.zeros(20), rng.random(20), rng.normal(size=(20, 4)) * 100)  # untrained heads' output
+    w = random_warp(20, rng)
+    off = AlignerConfig(state_weight=0.0, progress_weight=0.0, context=0)
+    plain = AlignerConfig(state_cost=0.0, progress_cost=0.0, context=0)
+    assert np.array_equal(align_embedded(junk, junk[w], off)[0], align_embedded(junk, junk[w], plain)[0])
+    assert frame_errors(align_embedded(junk, junk[w], off)[0], w).mean() <= 1.0
