@@ -71,7 +71,7 @@ def progress(z: np.ndarray) -> np.ndarray:
     return (cum / cum[-1]).astype(np.float32) if cum[-1] > 0 else np.linspace(0, 1, len(z), dtype=np.float32)
 
 
-def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def pairwise_sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, M) mean squared difference per dimension of rows of a (N, d) and b (M, d)."""
     return ((a[:, None, :] - b[None, :, :]) ** 2).mean(-1)
 
@@ -86,11 +86,11 @@ def align(z_target: np.ndarray, z_source: np.ndarray, tau: float = 0.1, drop_tar
     `progress_cost * (p_k - p_j)^2` when per-frame progress estimates are given and
     `state_cost * |s_k - s_j|^2 / 4` when predicted tool states are given; non-diagonal DTW steps cost
     `step_penalty` x the mean matching cost more."""
-    dist = _sq_dist(z_target, z_source)
+    dist = pairwise_sq_dist(z_target, z_source)
     if progress_cost and progress_target is not None and progress_source is not None:
         dist = dist + progress_cost * (progress_target[:, None] - progress_source[None, :]) ** 2
     if state_cost and state_target is not None and state_source is not None:
-        dist = dist + state_cost * _sq_dist(state_target, state_source)
+        dist = dist + state_cost * pairwise_sq_dist(state_target, state_source)
     path = dtw_path(dist, step_penalty * float(dist.mean()))
     fmap = frame_map(path, len(z_target))
     return fmap, confidence(dist, fmap, tau, drop_target), float(sum(dist[i, j] for i, j in path) / len(path))

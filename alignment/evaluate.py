@@ -27,7 +27,7 @@ from collections import defaultdict
 import numpy as np
 
 from alignment import metrics
-from alignment.dtw import align, align_embedded, progress as arc_progress
+from alignment.dtw import align, align_embedded, pairwise_sq_dist, progress as arc_progress
 from alignment.frames import load_episodes, to_tensor
 from alignment.model import AlignerConfig
 from alignment.train import fit_aligners, load_aligners, model_for, save_aligners
@@ -44,7 +44,7 @@ def _pixels(frames: np.ndarray) -> np.ndarray:
 
 
 def _nn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1).argmin(1)
+    return pairwise_sq_dist(a, b).argmin(1)
 
 
 def held_out_pairs(tasks: list[str], fraction: float, seed: int) -> set[int]:

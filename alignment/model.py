@@ -31,7 +31,7 @@ from torch import nn
 
 STATE_DIM = 4  # tool xyz + gripper
 # Settings that act only when episodes are embedded and aligned (not in training): a trained model can
-# be used with other values (`load_aligners(..., alignment=cfg)`).
+# be used with other values (`load_aligners(path, {field: value})`).
 ALIGNMENT_FIELDS = ("context", "progress_cost", "state_cost", "step_penalty")
 
 

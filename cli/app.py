@@ -400,18 +400,24 @@ def _training_progress(bar, steps: int, label: str):
     return on_event
 
 
+def _parse_sets(overrides: list[str], form: str) -> dict[str, str]:
+    """`--set key=value` options as {key: raw value string}; a malformed one fails naming `form`."""
+    out = {}
+    for o in overrides:
+        if "=" not in o:
+            fail(f"--set expects {form}, got {o!r}")
+        k, v = o.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
 def _aligner_config(size, dim, temperature, mixture, window, per_task=True, overrides: list[str] = ()):
     """(AlignerConfig of the options and `--set field=value` overrides, the overrides as a dict: what a
     saved `--model` may take)."""
     from alignment.model import AlignerConfig
 
     fields = dict(size=size, dim=dim, temperature=temperature, mixture=mixture, window=window, per_task=per_task)
-    explicit = {}
-    for o in overrides:
-        if "=" not in o:
-            fail(f"--set expects field=value, got {o!r}")
-        k, v = o.split("=", 1)
-        explicit[k.strip()] = v.strip()
+    explicit = _parse_sets(overrides, "field=value")
     try:
         return AlignerConfig().replace({**fields, **explicit}), explicit
     except ValueError as e:
@@ -552,12 +558,7 @@ def _model_config(config: str, overrides: list[str]):
 
     from demojepa.config import ConfigError, load_config
 
-    pairs = {}
-    for o in overrides:
-        if "=" not in o:
-            fail(f"--set expects section.field=value, got {o!r}")
-        k, v = o.split("=", 1)
-        pairs[k.strip()] = yaml.safe_load(v)
+    pairs = {k: yaml.safe_load(v) for k, v in _parse_sets(overrides, "section.field=value").items()}
     try:
         return load_config(config, pairs)
     except ConfigError as e:
