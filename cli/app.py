@@ -102,7 +102,8 @@ def data_generate(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML of generation settings (see configs/data/); options given here override it."),
     robot: Optional[str] = typer.Option(None, help="Arm that performs the demonstrations (see `djepa robots`). Default: panda."),
     task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Task name; repeat for several (see `djepa tasks`). Default: pick_and_lift."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", "-n", help="Successful episodes per task. Default: 4."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", "-n", help="Successful demos per task (0: play only). Default: 4."),
+    play: Optional[int] = typer.Option(None, "--play", help="Task-agnostic play episodes per task (noisy replays, reaches, pushes, grasp attempts), in addition to the demos; play scenes use their own seed range. Default: 0."),
     variation: Optional[list[int]] = typer.Option(None, "--variation", help="Restrict to these variation ids (default: cycle through all)."),
     seed: Optional[int] = typer.Option(None, help="First scene seed; scenes use seed, seed+1, ... Default: 0."),
     fps: Optional[int] = typer.Option(None, help="Recorded frames per second; must divide the 20 Hz control rate. Default: 5."),
@@ -114,10 +115,11 @@ def data_generate(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a store written with a different config."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
 ):
-    """Generate successful planner demonstrations into a Zarr episode store (resumable: rerun to continue)."""
-    from pipelines.generate import GenerateConfig, generate, load_config
+    """Generate successful planner demonstrations (and, with --play, task-agnostic play episodes) into a
+    Zarr episode store (resumable: rerun to continue)."""
+    from pipelines.generate import GenerateConfig, check_store, generate, load_config
 
-    given = {"robot": robot, "tasks": list(task) if task else None, "episodes": episodes,
+    given = {"robot": robot, "tasks": list(task) if task else None, "episodes": episodes, "play": play,
              "variations": list(variation) if variation else None, "seed0": seed, "fps": fps,
              "camera_jitter": camera_jitter, "timing_random": timing_random}
     given = {k: v for k, v in given.items() if v is not None}
@@ -127,12 +129,13 @@ def data_generate(
             cfg.camera = _camera(size)
         cfg.validate()
         _check_writable(out_path)
+        check_store(cfg, str(out_path))
     except (ValueError, OSError) as e:
         fail(str(e))
     from pipelines.store import StoreError
 
     with _progress("generating") as bar:
-        job = bar.add_task("episodes", total=cfg.episodes * len(cfg.tasks))
+        job = bar.add_task("episodes", total=(cfg.episodes + cfg.play) * len(cfg.tasks))
 
         def on_event(ev):
             rate = ev["frames"] / max(ev["elapsed"], 1e-9)
@@ -146,8 +149,11 @@ def data_generate(
     result = summary.to_dict()
     if as_json:
         return emit_json(result)
-    err.print(f"wrote {sum(summary.written.values())} episodes ({summary.frames_written} frames) to {out_path} "
-              f"in {summary.wall_s:.1f} s; failures: {summary.failures or 'none'}")
+    n_play = sum(summary.play_written.values())
+    play_note = f" and {n_play} play episodes" if cfg.play else ""
+    err.print(f"wrote {sum(summary.written.values())} demos{play_note} ({summary.frames_written} frames) to {out_path} "
+              f"in {summary.wall_s:.1f} s; failures: {summary.failures or 'none'}"
+              + (f"; play dropped: {summary.play_failures or 'none'}" if cfg.play else ""))
     if not result["complete"]:
         err.print("[yellow]warning:[/] not every task reached the requested number of episodes")
 
@@ -184,7 +190,8 @@ def data_inspect(
             if k in summary:
                 table.add_row(k, str(summary[k]))
         for t, v in summary["tasks"].items():
-            table.add_row(f"task {t}", f"{v['episodes']} episodes, success {v['success']:.0%}")
+            kinds = f" ({v['demo']} demo / {v['play']} play)" if v.get("play") else ""
+            table.add_row(f"task {t}", f"{v['episodes']} episodes{kinds}, success {v['success']:.0%}")
         out.print(table)
         for p in problems:
             err.print(f"[bold red]damaged:[/] {p}")
@@ -768,8 +775,9 @@ def eval_world_model_cmd(
     seed: int = typer.Option(0),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
-    """Held-out latent prediction error of 1..k-step rollouts vs the copy-last baseline, and whether
-    the recorded action gives lower energy than other actions."""
+    """Held-out latent prediction error of 1..k-step rollouts vs the copy-last baseline; whether the
+    recorded action gives lower energy than other actions (and its rank among them, and among itself
+    moved 1 cm); the state probe's error; CEM toward the recording's own frames."""
     from demojepa.checkpoint import CheckpointError
     from demojepa.data import DataError
     from demojepa.evaluate.world_model import eval_world_model
@@ -792,9 +800,16 @@ def eval_world_model_cmd(
     for r in result["rollout"]:
         table.add_row(str(r["step"]), f"{r['error']:.4f}", f"{r['copy_last']:.4f}", f"{r['ratio']:.3f}")
     out.print(table)
-    a = result["action_sensitivity"]
+    a, near = result["action_sensitivity"], result["near_action_rank"]
     out.print(f"recorded action has lower energy than a random one in {100 * a['fraction_recorded_lower']:.1f} % "
-              f"of {a['comparisons']} comparisons ({result['windows']} held-out windows, {result['held_out']})")
+              f"of {a['comparisons']} comparisons ({result['windows']} held-out windows, {result['held_out']}); "
+              f"rank 1 of {a['candidates']} in {100 * a['fraction_rank_1']:.0f} %, median rank {a['median_rank']:g}")
+    out.print(f"against itself moved {near['offset_mm']:g} mm: rank 1 of {near['candidates']} in "
+              f"{100 * near['fraction_rank_1']:.0f} %, median rank {near['median_rank']:g}")
+    if result.get("state_probe"):
+        pr = result["state_probe"]
+        out.print(f"state probe: tool position {pr['position_error_mm_median']:.1f} mm (median), gripper "
+                  f"{pr['gripper_error_mean']:.3f} on {pr['frames']} held-out frames")
     p = result["planning_to_recorded_goals"]
     if p:
         out.print(f"CEM toward the recorded frame {p['horizon']} ahead: planned translation "
@@ -813,7 +828,8 @@ def eval_imitate_cmd(
     method: list[str] = typer.Option(["demojepa", "naive", "oracle"], "--method", "-m",
                                      help="Goal source(s): demojepa, demojepa-meanpool, naive, oracle, random."),
     suite: str = typer.Option("all", help="grounding | bridging | zeroshot | all (by the predictor's task split)."),
-    episodes: int = typer.Option(5, "--episodes", "-n", help="Held-out scenes per task."),
+    episodes: int = typer.Option(10, "--episodes", "-n", help="Held-out scenes per task (at most; 10 tell a "
+                                 "rate of 0.3 from 0.6 at 95 %: the Wilson intervals are in the results)."),
     workers: int = typer.Option(1, "--workers", "-w", help="Rollouts in parallel (processes, one thread each)."),
     predictor: Optional[Path] = typer.Option(None, help="Dreamer Predictor run (stage 1 or 2) for `demojepa`; "
                                           "default: the --world-model run when it is a stage-2 run."),

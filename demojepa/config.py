@@ -117,6 +117,7 @@ class WorldModelConfig(_Strict):
     mlp_ratio: float = 4.0
     frame_causal: bool = True
     residual: bool = True           # predict z_{t+1} - z_t (starts at copy-last); paper preset: false
+    state_probe: bool = False       # a head reading tool xyz + gripper off a frame's latents (plan.state_weight)
     action_dim: int = 7
     state_dim: int = 7
 
@@ -137,6 +138,7 @@ class Stage0Config(_Strict):
     rollout_weight: float = 1.0
     loss: Literal["l1", "smooth_l1"] = "l1"   # V-JEPA 2-AC: l1
     smooth_l1_beta: float = 0.05
+    probe_weight: float = 1.0       # weight of the state probe's loss (world_model.state_probe)
     cache_latents: bool = True      # encode the store once (frozen E, no augmentation); off for big stores
     optim: OptimConfig = OptimConfig()
 
@@ -146,6 +148,8 @@ class Stage0Config(_Strict):
             raise ValueError("frames must be >= 2 (a window predicts frames 1.. from 0..)")
         if not 1 <= self.rollout_steps < self.frames:
             raise ValueError(f"rollout_steps must be in [1, frames - 1], got {self.rollout_steps}")
+        if self.probe_weight < 0:
+            raise ValueError("probe_weight must be >= 0")
         return self
 
 
@@ -217,6 +221,7 @@ class PlanConfig(_Strict):
     gripper_range: tuple[float, float] = (-1.0, 1.0)   # bounds on dgripper
     freeze_rotation: bool = True    # plan translation and gripper only (V-JEPA 2-AC)
     warm_start: bool = False        # start M from the previous plan shifted by one step (MPC), not from 0
+    state_weight: float = 0.0       # + w x state_distance(s_{t+H}, probe(goal)): the proprioceptive term (0: the paper)
 
     @model_validator(mode="after")
     def _check(self):
@@ -230,6 +235,8 @@ class PlanConfig(_Strict):
             raise ValueError("init_std, min_std, max_rotation must be >= 0 and max_translation > 0")
         if not self.gripper_range[0] <= 0 <= self.gripper_range[1]:
             raise ValueError("gripper_range must contain 0")
+        if self.state_weight < 0:
+            raise ValueError("state_weight must be >= 0")
         return self
 
 
@@ -244,6 +251,8 @@ class ImitateConfig(_Strict):
     max_steps: int = 0              # absolute step limit (0 = use the factor)
     grip_threshold: float = 0.3     # a planned dgripper above +t closes the gripper, below -t opens it
     lead: int = 1                   # control ticks the IK target runs ahead of the servos (their lag)
+    hold_last: bool = False         # at the demo's end keep planning to the last goal until success or the
+                                    # step limit (the paper's deploy code), instead of stopping there
 
     @model_validator(mode="after")
     def _check(self):

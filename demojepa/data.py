@@ -1,7 +1,7 @@
 """Training data read straight from the episode stores (Zarr, `pipelines.store`).
 
 - `split_episodes`: train / validation split by *episode* (= scene): per task a seeded fraction of
-  the episodes is held out whole, so validation scenes are never trained on.
+  the demos is held out whole, so validation scenes are never trained on; play episodes train.
 - `StoreFrames`: frames, states and actions of the chosen episodes, in RAM (`in_memory`) or read
   from the store per window (opened lazily in each loader worker).
 - `ClipDataset` (encoder pretraining) and `WindowDataset` (world model): windows of consecutive
@@ -31,20 +31,28 @@ class Split:
     val: list[int]
 
 
-def split_episodes(store: EpisodeStore, val_fraction: float, seed: int) -> Split:
-    """Hold out round(val_fraction * n) episodes of each task (at least one when the task has >= 2
-    episodes and val_fraction > 0); the rest train. Deterministic in `seed`."""
-    tasks = store.meta_table().get("task", np.array(["?"] * store.n_episodes))
+def split_episodes(store: EpisodeStore, val_fraction: float, seed: int,
+                   train_tasks: tuple[str, ...] | None = None) -> Split:
+    """Hold out round(val_fraction * n) demo episodes of each task (at least one when the task has >= 2
+    demos and val_fraction > 0); the rest train. Deterministic in `seed`, and the same whatever play
+    episodes the store holds: play episodes (task-agnostic, `kind` = play) always train and are never
+    held out. With `train_tasks` (stage 0: the stage-II tasks; empty or None = every task) the demos of
+    other tasks do not train, so those tasks have no task-specific action supervision; their
+    held-out demos are still held out (the evaluation's scenes)."""
+    meta = store.meta_table()
+    tasks = meta.get("task", np.array(["?"] * store.n_episodes))
+    kinds = store.kinds()
     rng = np.random.default_rng(seed)
-    train, val = [], []
-    for task in sorted(set(tasks.tolist())):
-        eps = np.flatnonzero(tasks == task)
+    train, val = np.flatnonzero(kinds == "play").tolist(), []
+    for task in sorted(set(tasks[kinds != "play"].tolist())):
+        eps = np.flatnonzero((tasks == task) & (kinds != "play"))
         eps = eps[rng.permutation(len(eps))]
         k = int(round(val_fraction * len(eps)))
         if val_fraction > 0 and len(eps) >= 2:
             k = min(max(k, 1), len(eps) - 1)
         val += eps[:k].tolist()
-        train += eps[k:].tolist()
+        if not train_tasks or task in train_tasks:
+            train += eps[k:].tolist()
     return Split(sorted(train), sorted(val))
 
 

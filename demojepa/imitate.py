@@ -9,6 +9,8 @@ scene. With `i = 0` and `z^t = LN(E(o^t))`:
         execute a*_0 for one recorded-frame period, observe o^t_next, s^t_next
         D = d(z^t_next, goal);  advance i when D < epsilon
         stop early when the task's own success check holds
+    (with `hold_last`, at the demo's end the loop keeps planning to the last goal until the task
+    succeeds or the step limit: the paper's deploy code)
 
 Goal sources (`GOALS`): `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
 `demojepa-meanpool` = the same with a mean-pool-fusion predictor; `naive` = `z^s_{i+Delta}` (plan
@@ -252,17 +254,21 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
             advanced = D < cfg.epsilon or (cfg.patience > 0 and waited >= cfg.patience)
             if advanced:
                 i, waited = i + 1, 0
+            walked = i + delta > source_length - 1      # the last goal was reached: the demo is walked through
+            if walked and cfg.hold_last:
+                i = source_length - 1 - delta          # keep planning to the last goal
             entry = StepLog(k, i, D, plan.energies, action.tolist(), advanced)
             out.log.append(entry)
             out.frames.append(rgb)
             out.shown.append(min(i + delta, source_length - 1))
-            out.steps, out.final_index = k + 1, i
+            out.steps = k + 1
+            out.final_index = max(out.final_index, source_length - delta if walked else i)
             if on_step:
                 on_step(entry)
             if arm.success():
                 out.success, out.reason = True, "success"
                 break
-            if i + delta > source_length - 1:
+            if walked and not cfg.hold_last:
                 out.reason = "demo_end"
                 break
             if advanced:

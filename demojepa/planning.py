@@ -13,6 +13,12 @@ that minimise the energy `d(F_wm(z_t, s_t, a)_{t+H}, goal)` of the *final* predi
         M <- beta M + (1 - beta) mean(elites);  S <- beta S + (1 - beta) std(elites)
     return M (projected)
 
+With `state_weight` w > 0 the energy gains the proprioceptive term of DINO-WM, for goals that are
+only latents: `E_i += w * state_distance(s^i_{t+H}, probe(goal))`, where s^i_{t+H} is the state
+integrated from candidate i's actions (exact, as V-JEPA 2-AC advances the pose) and `probe(goal)` the
+tool position and gripper the world model's state probe reads off the goal latent. w = 0 is the
+paper's energy.
+
 Bounds (`PlanConfig`): |dxyz| <= max_translation (the sequence is scaled down, direction kept),
 |drpy_j| <= max_rotation (or drpy = 0 with `freeze_rotation`), dgripper in `gripper_range`.
 """
@@ -24,7 +30,7 @@ from dataclasses import dataclass, field
 import torch
 
 from demojepa.config import PlanConfig
-from demojepa.world_model import energy
+from demojepa.world_model import energy, integrate_states
 
 
 def project(actions: torch.Tensor, cfg: PlanConfig) -> torch.Tensor:
@@ -60,6 +66,9 @@ class CEMPlanner:
     this call's plan shifted by one step (receding horizon); `reset()` forgets it."""
 
     def __init__(self, cfg: PlanConfig, world_model, device: torch.device | str = "cpu"):
+        if cfg.state_weight > 0 and getattr(world_model, "state_probe", None) is None:
+            raise ValueError("plan.state_weight > 0 needs a world model with a state probe "
+                             "(trained with world_model.state_probe: true); set plan.state_weight=0")
         self.cfg = cfg
         self.world_model = world_model
         self.device = torch.device(device)
@@ -89,9 +98,17 @@ class CEMPlanner:
 
     @torch.inference_mode()
     def energies(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Energy of each action sequence (B, H, 7) -> (B,): one batched rollout, final frame only."""
-        z_pred = self.world_model.rollout(z_t, s_t, actions.to(self.device))[:, -1]
-        return energy(z_pred, goal, self.cfg.distance).float().cpu()
+        """Energy of each action sequence (B, H, 7) -> (B,): one batched rollout, final frame only
+        (plus the proprioceptive term when `state_weight` > 0)."""
+        actions = actions.to(self.device)
+        z_pred = self.world_model.rollout(z_t, s_t, actions)[:, -1]
+        e = energy(z_pred, goal, self.cfg.distance)
+        if self.cfg.state_weight > 0:
+            s_t = torch.as_tensor(s_t, dtype=torch.float32, device=self.device).reshape(1, 7)
+            s_final = integrate_states(s_t.expand(len(actions), 7), actions)[:, -1]
+            e = e + self.cfg.state_weight * self.world_model.state_distance(
+                s_final, self.world_model.probe_state(goal.to(self.device)))
+        return e.float().cpu()
 
     @torch.inference_mode()
     def plan(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,

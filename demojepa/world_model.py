@@ -27,6 +27,7 @@ from demojepa.config import EncoderConfig, WorldModelConfig
 from demojepa.layers import Block, grid_positions, init_weights
 
 COND_TOKENS = 2  # action, state
+PROBE_DIMS = (0, 1, 2, 6)  # the state components the probe reads off a frame: tool xyz (m), gripper
 
 
 def euler_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
@@ -72,8 +73,30 @@ def frame_causal_mask(T: int, tokens_per_frame: int, device=None) -> torch.Tenso
     return frame[None, :] <= frame[:, None]
 
 
+class StateProbe(nn.Module):
+    """Reads the tool position and gripper `s[PROBE_DIMS]` = [x, y, z (m, world), gripper (0..1)] off
+    one frame's layer-normed patch latents (..., N, D): a per-token projection to `width` channels
+    keeps *where* each feature is, the flattened grid goes through a two-layer MLP. It predicts the
+    standardised state (the world model's statistics); `WorldModel.probe_state` returns metres.
+
+    Why: a goal is a latent, but the planner integrates the state of every candidate exactly from
+    its actions (`integrate_states`); reading the goal's tool state off the goal latent lets the
+    energy compare the two directly (`plan.state_weight`), the proprioceptive term of DINO-WM for
+    goals that are only latents (the Dreamer Predictor's). Trained in stage 0 on the frozen
+    encoder's latents of recorded frames (`stage0.probe_weight`); it never changes `F_wm`."""
+
+    def __init__(self, tokens: int, embed_dim: int, width: int = 8, hidden: int = 128):
+        super().__init__()
+        self.reduce = nn.Linear(embed_dim, width)
+        self.mlp = nn.Sequential(nn.Linear(tokens * width, hidden), nn.GELU(), nn.Linear(hidden, len(PROBE_DIMS)))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.reduce(z).flatten(-2))
+
+
 class WorldModel(nn.Module):
-    """`F_wm(z, s, a)`: next-frame patch latents from the frames so far."""
+    """`F_wm(z, s, a)`: next-frame patch latents from the frames so far (and, with
+    `state_probe`, the tool state of a frame read off its latents: `probe_state`)."""
 
     def __init__(self, cfg: WorldModelConfig, enc: EncoderConfig):
         super().__init__()
@@ -89,6 +112,10 @@ class WorldModel(nn.Module):
         self.register_buffer("action_std", torch.ones(cfg.action_dim))
         self.register_buffer("state_mean", torch.zeros(cfg.state_dim + 3))
         self.register_buffer("state_std", torch.ones(cfg.state_dim + 3))
+        # raw-state statistics of the probed components (m, gripper fraction)
+        self.register_buffer("probe_mean", torch.zeros(len(PROBE_DIMS)))
+        self.register_buffer("probe_std", torch.ones(len(PROBE_DIMS)))
+        self.state_probe = StateProbe(self.grid ** 2, enc.embed_dim) if cfg.state_probe else None
         init_weights(self)
         if cfg.residual:  # start as the copy-last predictor; learn the change
             nn.init.zeros_(self.predictor_proj.weight)
@@ -101,6 +128,20 @@ class WorldModel(nn.Module):
         self.state_std.copy_(f.std(0).clamp_min(1e-3))
         self.action_mean.copy_(actions.float().mean(0))
         self.action_std.copy_(actions.float().std(0).clamp_min(1e-4))
+        raw = states.float()[:, list(PROBE_DIMS)]
+        self.probe_mean.copy_(raw.mean(0))
+        self.probe_std.copy_(raw.std(0).clamp_min(1e-3))
+
+    def probe_state(self, z: torch.Tensor) -> torch.Tensor:
+        """Tool state [x, y, z (m), gripper] read off layer-normed latents (..., N, D) -> (..., 4)."""
+        if self.state_probe is None:
+            raise ValueError("this world model has no state probe (world_model.state_probe: false when trained)")
+        return self.state_probe(z) * self.probe_std + self.probe_mean
+
+    def state_distance(self, s: torch.Tensor, probed: torch.Tensor) -> torch.Tensor:
+        """Mean |s[PROBE_DIMS] - probed| over the probed components, each in units of its
+        training-set std (so metres and gripper fractions weigh alike); s (..., 7), probed (..., 4)."""
+        return ((s[..., list(PROBE_DIMS)] - probed).abs() / self.probe_std).mean(-1)
 
     def _positions(self, T: int, device, t0: int = 0) -> torch.Tensor:
         """(T * (2 + N), 3) positions of frames t0..t0+T-1: action at (t, -1, -1), state at
@@ -167,6 +208,9 @@ class WorldModel(nn.Module):
                 nxt = self(seq, s[:, :n + 1], a[:, :n + 1])[:, -1:]
                 seq = torch.cat([seq, nxt], dim=1)
             out["rollout"] = latent_loss(seq[:, 1:], h[:, 1:rollout_steps + 1], kind, beta)
+        if self.state_probe is not None:   # on the frozen targets: no gradient reaches the predictor
+            target = (s[..., list(PROBE_DIMS)] - self.probe_mean) / self.probe_std
+            out["probe"] = F.mse_loss(self.state_probe(h), target)
         return out
 
     def rollout(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

@@ -43,9 +43,13 @@ def scene_rng(task: str, variation: int, seed: int, stream: int) -> np.random.Ge
     return np.random.default_rng([seed, variation, zlib.crc32(task.encode()), stream])
 
 
+KINDS = ("demo", "play")  # per-episode `kind` of a store; a store without the field holds demos only
+
+
 @dataclass(frozen=True)
 class EpisodeSpec:
-    """What to record. `timing_random` turns on speed scaling and pauses (independent demos)."""
+    """What to record. `timing_random` turns on speed scaling and pauses (independent demos); `kind`
+    picks a task demonstration or a task-agnostic play episode (`pipelines.play`)."""
 
     robot: str
     task: str
@@ -56,6 +60,7 @@ class EpisodeSpec:
     camera_jitter: float = 0.0
     timing_random: bool = False
     max_seconds: float = 40.0
+    kind: str = "demo"  # "demo": the task's own plan, kept only if it solves the task; "play": pipelines.play
 
 
 @dataclass
@@ -66,6 +71,7 @@ class EpisodeResult:
     data: dict[str, np.ndarray] | None
     seconds_simulated: float = 0.0
     frames: int = 0
+    task_success: bool | None = None  # the task's success check at the end (demos: True when kept)
 
 
 class SceneCache:
@@ -177,8 +183,9 @@ class Recorder:
         return rows[:need].reshape(n_frames, self.every, 8)
 
 
-def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> EpisodeResult:
-    """Plan and execute one demonstration, recording it; failures come back with a reason."""
+def start_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True):
+    """The scene of `spec` reset from its seed, with its (jittered) camera applied: returns
+    `(task, sim, camera, renderer)`; `renderer` is None without `render`."""
     cache = cache or SceneCache()
     task = get_task(spec.task)
     scene = cache.scene(spec.robot, spec.task, spec.variation)
@@ -187,6 +194,34 @@ def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: b
     camera = spec.camera.jittered(scene_rng(spec.task, spec.variation, spec.seed, 1), spec.camera_jitter)
     apply_camera(scene.model, sim.data, scene.camera, camera)
     renderer = cache.renderer(scene, camera.width, camera.height) if render else None
+    return task, sim, camera, renderer
+
+
+def record_tail(sim: Sim, recorder: Recorder) -> None:
+    """`TAIL_S` s with the last commands held after the plan ends, recorded (the final state at rest)."""
+    for _ in range(int(TAIL_S * CONTROL_HZ)):
+        sim.step()
+        recorder.on_control(sim)
+
+
+def episode_arrays(recorder: Recorder, camera: CameraSpec) -> dict[str, np.ndarray]:
+    """The recorded arrays of an episode plus the per-frame `camera_pose` (position + quaternion wxyz)."""
+    data = recorder.arrays()
+    data["camera_pose"] = np.tile(np.concatenate([camera.position(), camera.quat_wxyz()]), (len(data["state"]), 1))
+    return data
+
+
+def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> EpisodeResult:
+    """Plan and execute one demonstration, recording it; failures come back with a reason.
+
+    A play spec (`spec.kind == "play"`) is recorded by `pipelines.play.record_play_episode`."""
+    if spec.kind == "play":
+        from pipelines.play import record_play_episode
+
+        return record_play_episode(spec, cache, render)
+    if spec.kind != "demo":
+        raise ValueError(f"episode kind must be one of {KINDS}, got {spec.kind!r}")
+    task, sim, camera, renderer = start_episode(spec, cache, render)
     if task.success(sim):
         return EpisodeResult(spec, False, "success_at_start", None)
 
@@ -203,11 +238,8 @@ def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: b
                       max_seconds=spec.max_seconds)
     if not result.ok:
         return EpisodeResult(spec, False, result.reason, None, sim.time - t0)
-    for _ in range(int(TAIL_S * CONTROL_HZ)):
-        sim.step()
-        recorder.on_control(sim)
+    record_tail(sim, recorder)
     if not task.success(sim):
         return EpisodeResult(spec, False, "task_not_solved", None, sim.time - t0)
-    data = recorder.arrays()
-    data["camera_pose"] = np.tile(np.concatenate([camera.position(), camera.quat_wxyz()]), (len(data["state"]), 1))
-    return EpisodeResult(spec, True, "", data, sim.time - t0, len(data["state"]))
+    data = episode_arrays(recorder, camera)
+    return EpisodeResult(spec, True, "", data, sim.time - t0, len(data["state"]), task_success=True)

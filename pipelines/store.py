@@ -96,6 +96,15 @@ def scene_id(task: str, variation: int, seed: int) -> str:
     return f"{task}/v{int(variation)}/s{int(seed)}"
 
 
+def episode_kinds(meta: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+    """The per-episode `kind` ("demo": a task demonstration, "play": task-agnostic play, see
+    `pipelines.play`) of `n` episodes from their `meta_table()`, as a `str` array. Stores written
+    before play episodes existed have no `kind` field: all their episodes are demos."""
+    if "kind" in meta:
+        return np.asarray(meta["kind"][:n], dtype=str)
+    return np.full(n, "demo")
+
+
 def package_versions() -> dict[str, str]:
     """Installed versions of the packages that shape a dataset (absent ones are skipped)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -491,6 +500,10 @@ class EpisodeStore:
             out[k] = v
         return out
 
+    def kinds(self) -> np.ndarray:
+        """Per-episode kind, "demo" or "play" (`str` array of length `n_episodes`); see `episode_kinds`."""
+        return episode_kinds(self.meta_table(), self._n)
+
     def scene_ids(self) -> set[str]:
         """Scene ids of the committed episodes."""
         return set(self.meta_table().get("scene_id", np.array([], dtype=str)).tolist())
@@ -505,14 +518,16 @@ class EpisodeStore:
 
     def summary(self) -> dict:
         """robot, fps, resolution [H, W] (if rgb), episodes, frames, keys, tasks
-        {task: {"episodes": n, "success": fraction}}, path."""
+        {task: {"episodes": n, "success": fraction, "demo": n, "play": n}}, path."""
         t = self.meta_table()
         tasks: dict[str, dict] = {}
         if self._n and "task" in t:
             succ = t.get("success", np.zeros(self._n, bool)).astype(bool)
+            kinds = episode_kinds(t, self._n)
             for name in sorted(set(t["task"].tolist())):
                 m = t["task"] == name
-                tasks[name] = {"episodes": int(m.sum()), "success": float(succ[m].mean())}
+                tasks[name] = {"episodes": int(m.sum()), "success": float(succ[m].mean()),
+                               "demo": int((m & (kinds == "demo")).sum()), "play": int((m & (kinds == "play")).sum())}
         out = {
             "path": self.path,
             "robot": self._attrs.get("robot"),

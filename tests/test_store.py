@@ -402,8 +402,9 @@ def test_summary(path):
     assert s["robot"] == "panda" and s["fps"] == 5 and s["resolution"] == [16, 16]
     assert s["episodes"] == 4 and s["frames"] == st.n_frames and s["path"] == str(path)
     assert s["keys"] == sorted(make_episode(0)[0])
-    # episodes 0, 2 are lift (both succeed); 1, 3 push (3 fails)
-    assert s["tasks"] == {"lift": {"episodes": 2, "success": 1.0}, "push": {"episodes": 2, "success": 0.5}}
+    # episodes 0, 2 are lift (both succeed); 1, 3 push (3 fails); no `kind` meta: all are demos
+    assert s["tasks"] == {"lift": {"episodes": 2, "success": 1.0, "demo": 2, "play": 0},
+                          "push": {"episodes": 2, "success": 0.5, "demo": 2, "play": 0}}
     json.dumps(s)
 
 

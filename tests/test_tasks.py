@@ -1,6 +1,6 @@
 """The task suite: RLBench-like tasks (pick_and_lift, slide_block_to_target, push_button, close_drawer,
 close_box, pick_up_cup, basketball_in_hoop, change_channel, phone_on_base, close_laptop_lid,
-put_rubbish_in_bin) and mirrors of robosuite 1.5.2's environments (lift, stack, door).
+put_rubbish_in_bin, reach) and mirrors of robosuite 1.5.2's environments (lift, stack, door).
 
 Checks per task: registration and description, compilation of every variation with visible (and,
 for physical objects, colliding and massive) objects, an initial object state that depends only on
@@ -31,12 +31,13 @@ TASKS = [
     "phone_on_base",
     "close_laptop_lid",
     "put_rubbish_in_bin",
+    "reach",
     "lift",
     "stack",
     "door",
 ]
 ROBOSUITE = ["lift", "stack", "door"]
-VISUAL_ONLY = {"slide_target"}  # task objects that are markers: visible, but neither colliding nor massive
+VISUAL_ONLY = {"slide_target", "reach_target"}  # task objects that are markers: visible, but neither colliding nor massive
 ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_", "fixed_mount0_")
 
 
@@ -270,6 +271,37 @@ def test_put_rubbish_in_bin_success(cache):
         sim.set_free_body("rubbish_joint", centre + np.array([0.0, 0.0, 0.2]))
         mujoco.mj_forward(sim.model, sim.data)
         assert not task.success(sim), "above the bin is not in it"
+
+
+def test_reach_success_is_tcp_within_2_5_cm_of_the_marker(cache):
+    from pipelines.tasks.reach import HOME_CLEARANCE
+
+    task = get_task("reach")
+    for seed in range(5):
+        sim = initial_sim(cache, "panda", "reach", seed, seed)
+        target, tcp = task.target(sim), sim.tcp_pose()[0]
+        assert np.linalg.norm(target - tcp) >= HOME_CLEARANCE
+        assert 0.05 - 1e-9 <= target[2] - TABLE_TOP_Z <= 0.15 + 1e-9
+        np.testing.assert_allclose(sim.body_pos("reach_target"), target)  # the mocap body carries the marker
+        mid = sim.model.body_mocapid[sim.body_id("reach_target")]
+        for d, expected in ((0.024, True), (0.026, False)):
+            sim.data.mocap_pos[mid] = tcp + np.array([0.0, d, 0.0])
+            mujoco.mj_forward(sim.model, sim.data)
+            assert task.success(sim) is expected
+
+
+def test_reach_keeps_clear_of_every_arms_home_tcp(cache):
+    """The marker placement keeps `HOME_CLEARANCE` from the home TCPs listed in the task module, which
+    must be those of the built-in arms (placement cannot read the robot)."""
+    from pipelines.robots import ROBOTS
+    from pipelines.tasks.reach import HOME_TCPS
+
+    homes = []
+    for robot in ROBOTS:
+        sim = Sim(cache.scene(robot, "reach", 0))
+        sim.reset_home()
+        homes.append(sim.tcp_pose()[0])
+    np.testing.assert_allclose(np.array(homes), HOME_TCPS, atol=0.002)
 
 
 def test_lift_success_is_robosuites_height_margin(cache):

@@ -9,7 +9,7 @@ pretrain:
   predictor_heads: 4
   mask_blocks: 4
   optim: {batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 500, warmup: 20}
-world_model: {dim: 128, depth: 4, heads: 4, mlp_ratio: 4.0, frame_causal: true}
+world_model: {dim: 128, depth: 4, heads: 4, mlp_ratio: 4.0, frame_causal: true, state_probe: true}
 stage0:
   frames: 4
   rollout_steps: 2

@@ -365,9 +365,20 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
             "videos": sorted(r["video"] for r in records if r.get("video"))}
 
 
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate (95 % for z = 1.96); (0, 1) when n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
 def _rate(rs: list[dict]) -> dict:
-    return {"rate": float(np.mean([r["success"] for r in rs])), "n": len(rs),
-            "successes": int(sum(r["success"] for r in rs)),
+    k = int(sum(r["success"] for r in rs))
+    return {"rate": float(np.mean([r["success"] for r in rs])), "n": len(rs), "successes": k,
+            "wilson95": list(wilson(k, len(rs))),
             "steps_mean": float(np.mean([r.get("steps", 0) for r in rs]))}
 
 
@@ -383,6 +394,11 @@ def _mean(xs) -> float | None:
     return float(np.mean(xs)) if xs else None
 
 
+def _cell(r: dict) -> str:
+    lo, hi = r.get("wilson95") or wilson(r["successes"], r["n"])
+    return f"{r['rate']:.2f} ({r['successes']}/{r['n']}) [{lo:.2f}, {hi:.2f}]"
+
+
 def markdown_table(summary: dict, methods: list[str]) -> str:
     """Per-task success rates grouped by suite, with suite averages (paper Tables 2 / 4)."""
     lines = ["| suite | task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 2)]
@@ -390,7 +406,7 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
         ts = [t for t, v in summary["per_task"].items() if v["suite"] == s]
         for t in ts:
             row = summary["per_task"][t]
-            cells = [f"{row[m]['rate']:.2f} ({row[m]['successes']}/{row[m]['n']})" if m in row else "-" for m in methods]
+            cells = [_cell(row[m]) if m in row else "-" for m in methods]
             lines.append(f"| {s} | {t} | " + " | ".join(cells) + " |")
         if ts:
             avg = summary["suites"][s]
@@ -400,18 +416,24 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
         avg = summary["suites"]["all"]
         lines.append("| **all** | *average* | " + " | ".join(f"**{avg[m]:.2f}**" if m in avg else "-"
                                                                for m in methods) + " |")
-    return "\n".join(lines) + "\n"
+    per = summary.get("per_method", {})
+    lines.append("| | seconds per planned action | " + " | ".join(
+        f"{per[m]['seconds_per_step']:.2f}" if per.get(m, {}).get("seconds_per_step") is not None else "-"
+        for m in methods) + " |")
+    return ("\n".join(lines) + "\n\nSuccess rate (successes / rollouts) [Wilson 95 % interval]; suite "
+            "averages are means of the per-task rates.\n")
 
 
 def write_reports(out: Path, summary: dict, methods: list[str]) -> None:
     (out / "results.json").write_text(json.dumps(summary, indent=2, default=float))
     (out / "results.md").write_text(markdown_table(summary, methods))
-    rows = ["suite,task,method,success_rate,successes,rollouts,steps_mean"]
+    rows = ["suite,task,method,success_rate,successes,rollouts,wilson95_low,wilson95_high,steps_mean"]
     for t, v in summary["per_task"].items():
         for m in methods:
             if m in v:
+                lo, hi = v[m]["wilson95"]
                 rows.append(f"{v['suite']},{t},{m},{v[m]['rate']:.4f},{v[m]['successes']},{v[m]['n']},"
-                            f"{v[m]['steps_mean']:.1f}")
+                            f"{lo:.4f},{hi:.4f},{v[m]['steps_mean']:.1f}")
     (out / "results.csv").write_text("\n".join(rows) + "\n")
     bar_plot(out / "success.png", summary["suites"], methods)
 

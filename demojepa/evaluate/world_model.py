@@ -10,6 +10,10 @@ episode of any other store):
 - **action sensitivity**: for held-out transitions, the energy `|F_wm(h_t, s_t, a) - h_{t+1}|` of the
   recorded action vs `random_actions` actions drawn from other held-out transitions (real actions,
   the wrong ones); the fraction of (transition, random action) comparisons the recorded action wins.
+- **ranks**: the recorded action's rank among those alternatives (`fraction_rank_1`, `median_rank`)
+  and among copies of itself moved `near_mm` (10 mm) in random directions (`near_action_rank`: can
+  the energy tell a centimetre, the precision a push or grasp needs?).
+- **state probe** (world models with one): tool-position error (mm) of the probe on held-out frames.
 - **planning to recorded goals**: CEM (the `plan` config) with the recording's own frame H steps
   ahead as the goal: the planned H-step translation's distance (mm) from the recorded one, and how
   often the plan scores below the recorded actions (the model preferring other actions).
@@ -38,7 +42,7 @@ def same_path(a: str | Path, b: str | Path) -> bool:
 
 
 def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
-                     random_actions: int = 16, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
+                     random_actions: int = 16, near_mm: float = 10.0, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
                      device: torch.device | None = None,
                      progress: Callable[[int, int], None] | None = None) -> dict:
     device = device or torch.device("cpu")
@@ -82,20 +86,31 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
         err /= len(rows)
         copy /= len(rows)
 
-        # action sensitivity on one-step transitions
-        wins, total, ratios = 0, 0, []
+        # action sensitivity on one-step transitions: the recorded action's energy (to the true next
+        # frame) against real actions of other transitions, and against itself moved `near_mm` in a
+        # random direction (can the model tell a centimetre?); rank 1 = the recorded action wins
+        wins, total, ratios, ranks, near_ranks = 0, 0, [], [], []
         pool = actions[rows].to(device)
+        gen = torch.Generator().manual_seed(seed)
         for j, row in enumerate(rows):
             pick = rng.choice(len(rows) - 1, size=min(random_actions, len(rows) - 1), replace=False)
             pick = pick + (pick >= j)
-            cand = torch.cat([actions[row:row + 1].to(device), pool[pick]], dim=0)[:, None]   # (1 + M, 1, 7)
+            rec = actions[row:row + 1].to(device)
+            direction = torch.randn(random_actions, 3, generator=gen)
+            near = rec.repeat(random_actions, 1)
+            near[:, :3] += (near_mm * 1e-3 * direction / direction.norm(dim=1, keepdim=True)).to(device)
+            cand = torch.cat([rec, pool[pick], near], dim=0)[:, None]   # (1 + M + M', 1, 7)
             pred = wm.rollout(h[row].to(device), states[row].to(device), cand)[:, 0]
             e = energy(pred, h[row + 1].to(device))
-            wins += int((e[0] < e[1:]).sum())
+            e_other, e_near = e[1:1 + len(pick)], e[1 + len(pick):]
+            wins += int((e[0] < e_other).sum())
             total += len(pick)
-            ratios.append(float(e[0] / e[1:].mean()))
+            ratios.append(float(e[0] / e_other.mean()))
+            ranks.append(1 + int((e_other < e[0]).sum()))
+            near_ranks.append(1 + int((e_near < e[0]).sum()))
             if progress and j % 16 == 0:
                 progress(len(rows) + j, 2 * len(rows))
+        probe = probe_errors(wm, h, states, device) if wm.state_probe is not None else None
 
         plan_cfg = plan_cfg or PlanConfig()
         # windows hold steps + 1 frames of one episode, so a goal H <= steps ahead stays inside it
@@ -109,8 +124,27 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             "episodes": len(episodes), "windows": int(len(rows)), "rollout": per_step,
             "mean_ratio": float(np.mean([p["ratio"] for p in per_step])),
             "action_sensitivity": {"fraction_recorded_lower": wins / max(total, 1), "comparisons": total,
-                                   "median_energy_ratio": float(np.median(ratios)) if ratios else float("nan")},
+                                   "median_energy_ratio": float(np.median(ratios)) if ratios else float("nan"),
+                                   "candidates": 1 + random_actions,
+                                   "fraction_rank_1": float(np.mean(np.array(ranks) == 1)),
+                                   "median_rank": float(np.median(ranks))},
+            "near_action_rank": {"offset_mm": near_mm, "candidates": 1 + random_actions,
+                                 "fraction_rank_1": float(np.mean(np.array(near_ranks) == 1)),
+                                 "median_rank": float(np.median(near_ranks))},
+            "state_probe": probe,
             "planning_to_recorded_goals": planning, "world_model_step": meta.get("step")}
+
+
+def probe_errors(wm, h, states, device, batch: int = 256) -> dict:
+    """The state probe on held-out frames: tool-position error (mm) and gripper error (fraction)."""
+    xyz, grip = [], []
+    for i in range(0, len(h), batch):
+        p = wm.probe_state(h[i:i + batch].to(device)).cpu()
+        xyz.append(1e3 * (p[:, :3] - states[i:i + batch, :3]).norm(dim=1))
+        grip.append((p[:, 3] - states[i:i + batch, 6]).abs())
+    xyz, grip = torch.cat(xyz).numpy(), torch.cat(grip).numpy()
+    return {"frames": int(len(xyz)), "position_error_mm_median": float(np.median(xyz)),
+            "position_error_mm_mean": float(xyz.mean()), "gripper_error_mean": float(grip.mean())}
 
 
 def plan_to_recorded(wm, h, states, actions, rows, plan_cfg, n: int, rng, device) -> dict:
@@ -134,4 +168,5 @@ def plan_to_recorded(wm, h, states, actions, rows, plan_cfg, n: int, rng, device
         moved.append(1e3 * float(rec[:, :3].sum(0).norm()))
     return {"windows": len(pick), "horizon": H, "translation_error_mm_median": float(np.median(errs)),
             "recorded_translation_mm_median": float(np.median(moved)),
+            "error_over_motion": float(np.median(errs)) / max(float(np.median(moved)), 1e-9),
             "fraction_plan_energy_below_recorded": lower / max(1, len(pick))}

@@ -4,7 +4,8 @@
 are the layer-normed per-frame latents `h_t = LN(E(o_t))`; with `stage0.cache_latents` every frame
 of the split is encoded once up front (no augmentation, so this is exact and much faster),
 otherwise each batch is encoded on the fly. The loss is teacher-forcing L1 plus
-`rollout_weight` x rollout L1 (`WorldModel.losses`). At the end the run directory holds
+`rollout_weight` x rollout L1 (`WorldModel.losses`), plus `probe_weight` x the state probe's loss
+when the world model has one. At the end the run directory holds
 `world_model.{safetensors,json}` and `encoder.{safetensors,json}`: everything the evaluation and the
 planner load (`load_stage0`).
 """
@@ -18,7 +19,7 @@ import torch
 
 from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig, WorldModelConfig
-from demojepa.data import StoreFrames, WindowDataset, split_episodes
+from demojepa.data import DataError, StoreFrames, WindowDataset, split_episodes
 from demojepa.encoder import VisionTransformer, encode_in_batches
 from demojepa.encoder_io import load_encoder, load_with_encoder
 from demojepa.train.encoder import export_encoder
@@ -51,14 +52,19 @@ class Stage0Objective:
 
     def loss(self, batch, g):
         parts = self._losses(self._h(batch), batch)
-        loss = parts["tf"] + self.cfg.stage0.rollout_weight * parts.get("rollout", 0.0)
+        c = self.cfg.stage0
+        loss = parts["tf"] + c.rollout_weight * parts.get("rollout", 0.0) + c.probe_weight * parts.get("probe", 0.0)
         return loss, {k: float(v.detach()) for k, v in parts.items()}
 
     def validate(self, batch, g):
         h = self._h(batch)   # validation reports L1 whatever the training loss, comparable to copy-last
         parts = self.module.losses(h, batch["state"], batch["action"], self.cfg.stage0.rollout_steps, "l1")
         copy_last = (h[:, :-1] - h[:, 1:]).abs().mean()
-        return {**{k: float(v) for k, v in parts.items()}, "copy_last": float(copy_last)}
+        out = {**{k: float(v) for k, v in parts.items()}, "copy_last": float(copy_last)}
+        if self.module.state_probe is not None:   # the probe's tool-position error in mm
+            xyz = self.module.probe_state(h)[..., :3]
+            out["probe_mm"] = float(1e3 * (xyz - batch["state"][..., :3]).norm(dim=-1).mean())
+        return out
 
 
 def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_spec: str | Path, *,
@@ -69,7 +75,11 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
     seed_everything(cfg.run.seed)
     encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
     with EpisodeStore.open(store) as s:
-        split = split_episodes(s, cfg.data.val_fraction, cfg.run.seed)
+        # play episodes + the demos of the stage-II tasks (bridging / zero-shot tasks get no actions)
+        split = split_episodes(s, cfg.data.val_fraction, cfg.run.seed, cfg.split.stage2_tasks)
+    if not split.train:
+        raise DataError(f"{store}: nothing to train stage 0 on: no play episodes and no demos of the stage-II "
+                        f"tasks {list(cfg.split.stage2_tasks)}")
     train = StoreFrames(store, split.train, cfg.data.key, cfg.data.in_memory or cfg.stage0.cache_latents)
     encoder.check_frames(*train.frame_shape[:2])
     val = (StoreFrames(store, split.val, cfg.data.key, cfg.data.in_memory or cfg.stage0.cache_latents)

@@ -1,4 +1,8 @@
-"""The retargeting stage: every successful episode of a target store, replayed on a source arm.
+"""The retargeting stage: every successful demo of a target store, replayed on a source arm.
+
+Only demos are paired: play episodes (meta `kind` "play", `pipelines.play`) are task-agnostic
+target-arm data for the world model and are skipped, counted in the summary's `skipped` with reason
+`play` (stores without a `kind` hold demos only).
 
 Writes two stores (see `pipelines.pairs` for the second):
 
@@ -29,7 +33,7 @@ from pipelines.episode import SceneCache
 from pipelines.pairs import append_pair, pairs_attrs
 from pipelines.retarget.replay import ReplayResult, ReplaySpec, replay_episode
 from pipelines.robots import get_robot
-from pipelines.store import EpisodeStore, StoreError
+from pipelines.store import EpisodeStore, StoreError, episode_kinds
 from pipelines.tasks import get_task
 from pipelines.workers import OrderedPool, worker_cache
 
@@ -135,6 +139,7 @@ class RetargetSummary:
     paired: dict[str, int] = field(default_factory=dict)
     existing: int = 0
     excluded: dict[str, dict[str, int]] = field(default_factory=dict)
+    skipped: dict[str, dict[str, int]] = field(default_factory=dict)  # per task, by reason ("play")
     tracking: dict[str, dict[str, float]] = field(default_factory=dict)
     frames_written: int = 0
     wall_s: float = 0.0
@@ -194,8 +199,14 @@ def retarget(cfg: RetargetConfig, target_path: str, out: str, pairs_path: str, *
         summary.existing = len(paired)
         done = paired | {int(e["target_episode"]) for e in excluded}
         tasks = set(cfg.tasks) if cfg.tasks else None
-        todo = [i for i in range(target.n_episodes)
-                if bool(tmeta["success"][i]) and i not in done and (tasks is None or str(tmeta["task"][i]) in tasks)]
+        kinds = episode_kinds(tmeta, target.n_episodes)
+        selected = [i for i in range(target.n_episodes) if tasks is None or str(tmeta["task"][i]) in tasks]
+        skipped = defaultdict(Counter)
+        for i in selected:
+            if kinds[i] == "play":
+                skipped[str(tmeta["task"][i])]["play"] += 1
+        summary.skipped = {t: dict(c) for t, c in skipped.items()}
+        todo = [i for i in selected if kinds[i] == "demo" and bool(tmeta["success"][i]) and i not in done]
         jitter = float(tcfg.get("camera_jitter", 0.0))
 
         def spec(i: int) -> ReplaySpec:

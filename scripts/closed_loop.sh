@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# The closed-loop recipe of issue 15, end to end and resumable (rerun the same command after a kill:
+# every step skips what it already finished):
+#
+#   bash scripts/closed_loop.sh [OUT]            tiny preset, 2-core CPU (default OUT: runs/cl)
+#   bash scripts/closed_loop.sh OUT --base       the GPU twin: the `base` preset, same steps
+#   STOP_AFTER=stage0 bash scripts/closed_loop.sh   stop after a step (data, stage0, oracle, stage2)
+#
+# Data: the Panda through the workspace camera (configs/data/workspace.yaml): DEMOS planner demos and
+# PLAY task-agnostic play episodes (noisy replays, reaches, pushes, grasp attempts) per task, in the
+# scenes of reach, push_button, close_drawer and pick_and_lift; the demos replayed on a Sawyer
+# (exact pairs). Split: stage I (paired videos) = reach, push_button, close_drawer; stage II (target
+# actions) = reach, push_button. So grounding = reach, push_button; bridging = close_drawer;
+# zero-shot = pick_and_lift. Stage 0 trains on the play episodes and the stage-II demos only: the
+# bridging and zero-shot tasks have no task-specific action supervision. A quarter of each task's
+# demos (10 of 40) are held-out scenes, never trained on: the evaluation's scenes.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+R="${1:-runs/cl}"
+PRESET=tiny
+[ "${2:-}" = "--base" ] && PRESET=base
+B=.venv/bin/djepa
+DEMOS="${DEMOS:-40}"
+PLAY="${PLAY:-25}"
+W="${WORKERS:-2}"
+STOP="${STOP_AFTER:-}"
+C=(--config "$PRESET" --set data.val_fraction=0.25)
+SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")
+# CEM / loop settings of the closed-loop table (README "Closed loop"); the plan's state term needs the
+# world model's state probe (world_model.state_probe, on in tiny and base)
+PLAN=(--set plan.state_weight="${STATE_WEIGHT:-1.0}" --set imitate.hold_last=true)
+mkdir -p "$R"
+
+$B data generate -c configs/data/workspace.yaml --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
+    -t pick_and_lift -n "$DEMOS" --play "$PLAY" -w "$W" --json > "$R/generate.json"
+$B data retarget --src sawyer --tgt panda --store "$R/panda.zarr" --out "$R/sawyer.zarr" --pairs "$R/pairs.zarr" \
+    -w "$W" --json > "$R/retarget.json"
+[ "$STOP" = data ] && exit 0
+
+$B train encoder --store "$R/panda.zarr" --out "$R/enc" "${C[@]}" --set pretrain.optim.total=1000 --json > "$R/encoder.json"
+$B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}" \
+    --set stage0.optim.total=3000 --set run.ckpt_every=500 --json > "$R/stage0.json"
+$B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json > "$R/eval_world_model.json"
+[ "$STOP" = stage0 ] && exit 0
+
+# privileged goals first: can the world model and planner steer at all?
+$B eval imitate --world-model "$R/s0" --pairs "$R/pairs.zarr" -o "$R/oracle" "${C[@]}" "${SPLIT[@]}" "${PLAN[@]}" \
+    -m oracle -m random -n 10 -w "$W" --json > "$R/oracle.json"
+[ "$STOP" = oracle ] && exit 0
+
+$B train stage1 --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/s1" "${C[@]}" "${SPLIT[@]}" --fusion conv3d \
+    --set stage1.optim.total=1500 --set run.ckpt_every=500 --json > "$R/stage1.json"
+$B train stage1 --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/s1_meanpool" "${C[@]}" "${SPLIT[@]}" --fusion meanpool \
+    --set stage1.optim.total=1500 --set run.ckpt_every=500 --json > "$R/stage1_meanpool.json"
+$B train stage2 --pairs "$R/pairs.zarr" --stage0 "$R/s0" --stage1 "$R/s1" --out "$R/s2" "${C[@]}" "${SPLIT[@]}" \
+    --set stage2.optim.total=500 --json > "$R/stage2.json"
+$B eval predictor --checkpoint "$R/s1" --pairs "$R/pairs.zarr" --json > "$R/eval_predictor.json"
+[ "$STOP" = stage2 ] && exit 0
+
+$B eval imitate --world-model "$R/s2" --pairs "$R/pairs.zarr" -o "$R/imitate" "${C[@]}" "${PLAN[@]}" \
+    --meanpool "$R/s1_meanpool" -m demojepa -m demojepa-meanpool -m naive -m oracle -m random -n 10 -w "$W" \
+    --json > "$R/imitate.json"
+cat "$R/imitate/results.md"

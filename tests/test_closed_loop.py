@@ -1,0 +1,156 @@
+"""What makes the closed loop steer: the state probe and the proprioceptive CEM term, holding the last
+goal, stage 0's data (play + stage-II demos), the evaluation's intervals."""
+
+import numpy as np
+import pytest
+import torch
+
+from demojepa.config import EncoderConfig, ImitateConfig, PlanConfig, WorldModelConfig
+from demojepa.data import split_episodes
+from demojepa.evaluate.imitation import wilson
+from demojepa.imitate import NaiveGoals, imitate
+from demojepa.planning import CEMPlanner
+from demojepa.world_model import WorldModel, integrate_states
+from pipelines.store import EpisodeStore
+
+N_TOK, DIM = 4, 6
+
+
+class BlindWorldModel:
+    """Latents that never change (the energy's latent term is flat) and a state probe that reads
+    `target` off any goal: only the proprioceptive term can tell actions apart."""
+
+    def __init__(self, target):
+        self.state_probe = object()
+        self.target = torch.as_tensor(target, dtype=torch.float32)
+        self.probe_std = torch.tensor([0.1, 0.1, 0.1, 0.5])
+
+    def rollout(self, z_t, s_t, actions):
+        return z_t.expand(actions.shape[0], actions.shape[1], *z_t.shape[-2:])
+
+    def probe_state(self, z):
+        return self.target
+
+    state_distance = WorldModel.state_distance
+
+
+def test_the_state_term_steers_cem_to_the_goal_latents_probed_tool_position():
+    s_t = torch.tensor([0.1, 0.0, 1.0, np.pi, 0.0, 0.0, 0.0])
+    target = [0.13, -0.02, 0.99, 0.0]                      # 3 cm, -2 cm, -1 cm away; gripper as it is
+    cfg = PlanConfig(horizon=1, samples=200, elites=20, iterations=8, state_weight=1.0,
+                     init_std=(0.02, 0.02, 0.02, 0.0, 0.0, 0.0, 0.0))
+    z = torch.zeros(N_TOK, DIM)
+    res = CEMPlanner(cfg, BlindWorldModel(target)).plan(z, s_t, z, torch.Generator().manual_seed(0))
+    reached = integrate_states(s_t[None], res.actions[None])[0, -1]
+    assert torch.allclose(reached[:3], torch.tensor(target[:3]), atol=3e-3), reached
+    # without the term the energy is flat and CEM goes nowhere in particular
+    flat = CEMPlanner(cfg.model_copy(update={"state_weight": 0.0}), BlindWorldModel(target))
+    moved = flat.plan(z, s_t, z, torch.Generator().manual_seed(0)).actions[0, :3]
+    assert (moved - (torch.tensor(target[:3]) - s_t[:3])).norm() > 0.01
+
+
+def test_the_state_term_needs_a_world_model_with_a_probe():
+    class NoProbe:
+        state_probe = None
+
+    with pytest.raises(ValueError, match="state probe"):
+        CEMPlanner(PlanConfig(state_weight=1.0), NoProbe())
+    with pytest.raises(ValueError, match="state_weight"):
+        PlanConfig(state_weight=-1.0)
+
+
+def test_the_state_probe_learns_the_tool_state_and_leaves_the_predictor_alone():
+    torch.manual_seed(0)
+    enc = EncoderConfig(img_size=32, patch_size=16, embed_dim=24, depth=1, heads=2)
+    wm = WorldModel(WorldModelConfig(dim=24, depth=1, heads=2, state_probe=True), enc)
+    B, T, N = 64, 3, enc.grid ** 2
+    mix = torch.randn(N * 24, 7) * 0.2
+    h = torch.nn.functional.layer_norm(torch.randn(B, T, N, 24), (24,))
+    s = h.flatten(2) @ mix                                  # the state is a function of the frame
+    a = torch.randn(B, T, 7) * 0.01
+    wm.set_normalisation(s.flatten(0, 1), a.flatten(0, 1))
+    opt = torch.optim.Adam(wm.state_probe.parameters(), lr=3e-3)
+    first = None
+    for _ in range(300):
+        loss = wm.losses(h, s, a, 1)["probe"]
+        first = first if first is not None else float(loss.detach())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) < 0.1 * first, (float(loss.detach()), first)
+    err = (wm.probe_state(h)[..., :3] - s[..., :3]).abs().mean()
+    assert err < 0.1 * s[..., :3].std()
+    # the probe's loss sends no gradient into the predictor
+    wm.zero_grad()
+    wm.losses(h, s, a, 1)["probe"].backward()
+    assert all(p.grad is None or not p.grad.any() for n, p in wm.named_parameters() if not n.startswith("state_probe"))
+
+
+class PointArm:
+    def __init__(self):
+        self.x = 0.0
+
+    def observe(self):
+        return np.array(self.x), np.array([self.x, 0, 0, 0, 0, 0, 0], dtype=np.float32)
+
+    def execute(self, action):
+        self.x += float(action[0])
+
+    def success(self):
+        return self.x > 0.2          # beyond the demo's last frame (0.14)
+
+
+class PointWorldModel:
+    def rollout(self, z_t, s_t, actions):
+        return z_t + actions[:, :, :1].cumsum(dim=1)[..., None] * torch.ones(1, 1, N_TOK, DIM)
+
+
+def _loop(cfg: ImitateConfig, length=8):
+    z_s = torch.arange(length, dtype=torch.float32)[:, None, None].expand(length, N_TOK, DIM) * 0.02
+    plan = PlanConfig(horizon=1, samples=64, elites=8, iterations=4, init_std=(0.02, 0, 0, 0, 0, 0, 0))
+    encode = lambda x: torch.full((N_TOK, DIM), float(x))  # noqa: E731
+    return imitate(PointArm(), encode, NaiveGoals(z_s, 1), CEMPlanner(plan, PointWorldModel()), length, 1, cfg)
+
+
+def test_hold_last_keeps_planning_to_the_last_goal_until_the_step_limit():
+    stop = _loop(ImitateConfig(epsilon=0.005, max_steps=20))
+    assert stop.reason == "demo_end" and stop.steps == 7
+    held = _loop(ImitateConfig(epsilon=0.005, max_steps=20, hold_last=True))
+    assert held.reason == "step_limit" and held.steps == 20          # the last goal (0.14) never succeeds
+    assert held.summary()["progress"] == 1.0
+    assert all(s.i == 6 for s in held.log[7:])                        # i stays on the last goal
+    assert abs(float(held.log[-1].action[0])) < 0.01                  # ... and the arm holds still there
+
+
+def _store(path, kinds_tasks):
+    st = EpisodeStore.create(str(path), {"robot": "panda", "fps": 5, "camera": {"width": 16, "height": 16},
+                                         "config": {"robot": "panda"}})
+    for i, (kind, task) in enumerate(kinds_tasks):
+        st.append_episode({"state": np.zeros((3, 7), np.float32), "action": np.zeros((3, 7), np.float32)},
+                          {"task": task, "variation": 0, "seed": i, "success": kind == "demo", "kind": kind})
+    st.close()
+    return EpisodeStore.open(str(path))
+
+
+def test_stage0_trains_on_play_and_stage2_demos_and_play_never_changes_the_held_out_scenes(tmp_path):
+    demos = [("demo", t) for t in ("reach", "push_button") for _ in range(6)]
+    with _store(tmp_path / "a.zarr", demos) as s:
+        before = split_episodes(s, 0.34, 0)
+    mixed = demos + [("play", "reach"), ("play", "push_button"), ("play", "reach")]
+    with _store(tmp_path / "b.zarr", mixed) as s:
+        every = split_episodes(s, 0.34, 0)
+        only_reach = split_episodes(s, 0.34, 0, ("reach",))
+    play = [12, 13, 14]
+    assert every.val == before.val and len(before.val) == 4          # 2 demos of each task held out
+    assert set(play) <= set(every.train) and not set(play) & set(every.val)
+    assert only_reach.val == before.val                               # the evaluation's scenes stay held out
+    assert set(only_reach.train) == set(play) | {e for e in before.train if e < 6}   # push_button: no demos
+
+
+def test_wilson_interval():
+    lo, hi = wilson(5, 10)
+    assert abs(lo - 0.2366) < 1e-3 and abs(hi - 0.7634) < 1e-3
+    assert wilson(0, 10)[0] == 0.0 and abs(wilson(0, 10)[1] - 0.2775) < 1e-3
+    assert wilson(10, 10)[1] == 1.0
+    # 10 rollouts tell 0.3 from 0.6 only barely; 3 do not
+    assert wilson(3, 10)[1] < wilson(6, 10)[1] and wilson(1, 3)[1] > 0.6
