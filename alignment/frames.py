@@ -28,16 +28,18 @@ class Episode:
 
 def load_episodes(path: str, size: int = 64, key: str = "rgb", tasks: set[str] | None = None,
                   min_frames: int = 4) -> list[Episode]:
-    """Every (successful) episode of the store at `path`, resized; episodes shorter than `min_frames`
-    or of constant frames are an error (no alignment can be meaningful there)."""
+    """Every (successful) demo of the store at `path`, resized (play episodes, `kind` = play, are no
+    demos of their task and are skipped); episodes shorter than `min_frames` or of constant frames are
+    an error (no alignment can be meaningful there)."""
     store = EpisodeStore.open(path, mode="r")
     if key not in store.keys:
         raise ValueError(f"{path} has no image key {key!r}; keys: {', '.join(store.keys)}")
     meta = store.meta_table()
+    kinds = store.kinds()
     out = []
     for i in range(store.n_episodes):
         task = str(meta["task"][i])
-        if tasks is not None and task not in tasks:
+        if kinds[i] == "play" or (tasks is not None and task not in tasks):
             continue
         sl = store.episode_slice(i)
         frames = resize_frames(store.frames(key, sl.start, sl.stop), size)

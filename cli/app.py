@@ -907,11 +907,12 @@ def quickstart(
     t_start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks_ = ["pick_and_lift", "push_button", "close_drawer"]
-    cfg = GenerateConfig(robot="panda", tasks=tasks_, episodes=episodes)
+    # the demos and one task-agnostic play episode per task (stage 0 learns from both)
+    cfg = GenerateConfig(robot="panda", tasks=tasks_, episodes=episodes, play=1)
     store_path = out_dir / "panda.zarr"
     source_path, pairs_path = out_dir / f"{source}.zarr", out_dir / f"{source}_pairs.zarr"
     with _progress("quickstart") as bar:
-        job = bar.add_task("target episodes", total=episodes * len(tasks_))
+        job = bar.add_task("target episodes", total=(episodes + cfg.play) * len(tasks_))
         summary = generate(cfg, str(store_path), workers=workers,
                            progress=lambda ev: bar.update(job, completed=ev["written"]))
         job = bar.add_task(f"{source} replays", total=episodes * len(tasks_))

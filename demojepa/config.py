@@ -246,6 +246,7 @@ class ImitateConfig(_Strict):
     d(z^t_next, goal) < epsilon (adaptive goal updating). Delta is the predictor's `stage1.n`."""
 
     epsilon: float = 0.06           # on the planner's distance `plan.distance` (README: calibration)
+    epsilon_scale: float = 0.0      # > 0: epsilon = this x the source demo's median latent motion per frame
     patience: int = 0               # advance anyway after this many steps on one goal (0 = never: the paper)
     max_steps_factor: float = 2.0   # step limit = factor x source demo length
     max_steps: int = 0              # absolute step limit (0 = use the factor)
@@ -258,6 +259,8 @@ class ImitateConfig(_Strict):
     def _check(self):
         if self.epsilon <= 0 or self.patience < 0 or self.max_steps < 0 or self.max_steps_factor <= 0:
             raise ValueError("need epsilon > 0, patience >= 0, max_steps >= 0, max_steps_factor > 0")
+        if self.epsilon_scale < 0:
+            raise ValueError("epsilon_scale must be >= 0 (0: use epsilon)")
         if not 0 < self.grip_threshold < 1:
             raise ValueError("grip_threshold must be in (0, 1)")
         return self

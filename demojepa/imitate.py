@@ -220,13 +220,33 @@ def step_limit(source_length: int, delta: int, cfg: ImitateConfig) -> int:
     return limit
 
 
+def demo_motion(z_s: torch.Tensor, distance: str) -> float:
+    """The demo's typical latent motion per recorded frame: the median of d(z_k, z_{k+1}) over the
+    source video's latents (T, N, D), on the planner's distance: the scale epsilon lives on."""
+    if len(z_s) < 2:
+        raise ImitationError("the source demo has fewer than 2 frames")
+    return float(energy(z_s[1:], z_s[:-1], distance).median())
+
+
+def check_epsilon(epsilon: float, motion: float, distance: str) -> None:
+    """An epsilon far off the demo's scale makes every goal reached at once (the loop walks the demo
+    standing still) or never; refuse one more than 20x above or below the per-frame motion."""
+    if not motion / 20 <= epsilon <= 20 * motion:
+        hint = " (with plan.distance l2 epsilon is on the squared scale)" if distance == "l2" else ""
+        raise ImitationError(f"imitate.epsilon {epsilon:g} is {epsilon / max(motion, 1e-12):.3g}x the source "
+                             f"demo's latent motion per frame ({motion:.3g}, {distance}): set it on that scale"
+                             f"{hint}, or calibrate it per demo with imitate.epsilon_scale")
+
+
 def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, planner: CEMPlanner,
             source_length: int, delta: int, cfg: ImitateConfig, seed: int = 0,
-            on_step: Callable[[StepLog], None] | None = None) -> Rollout:
+            on_step: Callable[[StepLog], None] | None = None, epsilon: float | None = None) -> Rollout:
     """Run Algorithm 3 on `arm` (`observe`, `execute`, `success`); `encode(rgb) -> (N, D)` latents.
-    The goal counts as reached on the planner's own energy (`plan.distance`). Returns the rollout;
-    a failure inside (IK, physics) is a failed rollout with its reason."""
+    The goal counts as reached on the planner's own energy (`plan.distance`) below `epsilon` (default
+    `cfg.epsilon`; the evaluation passes the per-demo value when `cfg.epsilon_scale` is set). Returns
+    the rollout; a failure inside (IK, physics) is a failed rollout with its reason."""
     limit = step_limit(source_length, delta, cfg)
+    epsilon = cfg.epsilon if epsilon is None else epsilon
     gen = torch.Generator().manual_seed(seed)
     out = Rollout(False, "step_limit", source_length=source_length, delta=delta)
     t0 = time.perf_counter()
@@ -251,7 +271,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
             z_next = encode(rgb)
             D = float(energy(z_next, goal, planner.cfg.distance))
             waited += 1
-            advanced = D < cfg.epsilon or (cfg.patience > 0 and waited >= cfg.patience)
+            advanced = D < epsilon or (cfg.patience > 0 and waited >= cfg.patience)
             if advanced:
                 i, waited = i + 1, 0
             walked = i + delta > source_length - 1      # the last goal was reached: the demo is walked through

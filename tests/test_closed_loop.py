@@ -154,3 +154,23 @@ def test_wilson_interval():
     assert wilson(10, 10)[1] == 1.0
     # 10 rollouts tell 0.3 from 0.6 only barely; 3 do not
     assert wilson(3, 10)[1] < wilson(6, 10)[1] and wilson(1, 3)[1] > 0.6
+
+
+def test_epsilon_on_the_wrong_scale_is_refused_and_a_calibrated_one_is_per_demo():
+    from demojepa.imitate import ImitationError, check_epsilon, demo_motion
+
+    z_s = torch.arange(8, dtype=torch.float32)[:, None, None].expand(8, N_TOK, DIM) * 0.02
+    motion = demo_motion(z_s, "l1")
+    assert abs(motion - 0.02) < 1e-6
+    check_epsilon(0.03, motion, "l1")
+    with pytest.raises(ImitationError, match="latent motion per frame"):
+        check_epsilon(0.6, motion, "l1")                      # every goal "reached" standing still
+    with pytest.raises(ImitationError, match="squared scale"):
+        check_epsilon(1e-5, motion, "l2")
+    # a calibrated epsilon (scale x motion) walks the demo exactly as the same fixed value does
+    a = _loop(ImitateConfig(epsilon=0.005, max_steps=20))
+    b = imitate(PointArm(), lambda x: torch.full((N_TOK, DIM), float(x)), NaiveGoals(z_s, 1),
+                CEMPlanner(PlanConfig(horizon=1, samples=64, elites=8, iterations=4,
+                                      init_std=(0.02, 0, 0, 0, 0, 0, 0)), PointWorldModel()),
+                8, 1, ImitateConfig(epsilon=1.0, epsilon_scale=0.25, max_steps=20), epsilon=0.25 * motion)
+    assert [s.advanced for s in a.log] == [s.advanced for s in b.log]

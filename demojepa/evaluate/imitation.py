@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict
-from demojepa.imitate import GOALS, ImitationError, step_limit
+from demojepa.imitate import GOALS, ImitationError, check_epsilon, demo_motion, step_limit
 
 SUITES = ("grounding", "bridging", "zero_shot")
 SUITE_ALIASES = {"grounding": ("grounding",), "bridging": ("bridging",), "zeroshot": ("zero_shot",),
@@ -179,7 +179,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, imitate
+    from demojepa.imitate import DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, demo_motion, imitate
     from demojepa.planning import CEMPlanner
     from pipelines.camera import CameraSpec
 
@@ -220,8 +220,12 @@ def run_job(item: tuple[Context, Job]) -> dict:
             return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
 
     planner = CEMPlanner(cfg.plan, wm)
-    rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, seed=ctx.seed + job.pair)
-    record = {**asdict(job), **rollout.summary(), "log": [asdict(s) for s in rollout.log]}
+    motion = demo_motion(z_s, cfg.plan.distance)
+    eps = cfg.imitate.epsilon_scale * motion if cfg.imitate.epsilon_scale > 0 else cfg.imitate.epsilon
+    rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, seed=ctx.seed + job.pair,
+                      epsilon=eps)
+    record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion,
+              "log": [asdict(s) for s in rollout.log]}
     if job.video and rollout.frames:
         from pipelines.video import side_by_side, write_mp4
 
@@ -277,6 +281,13 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
     for j in {j.pair: j for j in jobs}.values():  # the step limit must let every demo finish
         ss = source.episode_slice(j.source_episode)
         step_limit(ss.stop - ss.start, delta, cfg.imitate)
+    if not cfg.imitate.epsilon_scale:   # a fixed epsilon must be on the demos' scale (the first demo's)
+        import torch
+
+        ss = source.episode_slice(jobs[0].source_episode)
+        with torch.inference_mode():
+            z_s = st["models"]["encoder"].latents(torch.from_numpy(source.frames("rgb", ss.start, ss.stop))[None])[0]
+        check_epsilon(cfg.imitate.epsilon, demo_motion(z_s, cfg.plan.distance), cfg.plan.distance)
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
