@@ -143,6 +143,12 @@ def test_cli_play_only_run_reports_play_separately(tmp_path):
     d = json.loads(r.stdout)
     assert d["written"] == {"reach": 0} and d["play_written"] == {"reach": 1} and d["complete"]
     assert EpisodeStore.open(str(out)).kinds().tolist() == ["play"]
+    # a play store where demos are required: retargeting refuses it, writing nothing
+    r = subprocess.run(DJEPA + ["data", "retarget", "--src", "sawyer", "--tgt", "panda", "--store", str(out),
+                                "--out", str(tmp_path / "s.zarr"), "--pairs", str(tmp_path / "p.zarr")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "play episodes only" in " ".join(r.stderr.split()), r.stderr
+    assert not (tmp_path / "s.zarr").exists() and not (tmp_path / "p.zarr").exists()
     r = subprocess.run(DJEPA + ["data", "generate", "--out", str(tmp_path / "none.zarr"), "--episodes", "0"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "nothing to generate" in r.stderr

@@ -172,6 +172,10 @@ def retarget(cfg: RetargetConfig, target_path: str, out: str, pairs_path: str, *
     target = open_target(target_path, cfg)
     check_paths(target_path, out, pairs_path)
     tmeta = target.meta_table()
+    if target.n_episodes and not (episode_kinds(tmeta, target.n_episodes) == "demo").any():
+        target.close()
+        raise RetargetError(f"target store {target_path} holds play episodes only: retargeting pairs demos "
+                            f"(generate some with `djepa data generate --episodes N`)")
     camera = CameraSpec.from_attrs(target.attrs["camera"])
     tcfg = target.attrs.get("config", {})
     fps = int(target.attrs["fps"])
