@@ -29,7 +29,7 @@ C=(--config "$PRESET" --set data.val_fraction=0.25)
 SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")
 # CEM / loop settings of the closed-loop table (README "Closed loop"); the plan's state term needs the
 # world model's state probe (world_model.state_probe, on in tiny and base)
-PLAN=(--set plan.state_weight="${STATE_WEIGHT:-1.0}" --set imitate.hold_last=true)
+PLAN=(--set plan.state_weight="${STATE_WEIGHT:-0}" --set imitate.hold_last=true)
 mkdir -p "$R"
 
 $B data generate -c configs/data/workspace.yaml --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
