@@ -238,6 +238,13 @@ def check_epsilon(epsilon: float, motion: float, distance: str) -> None:
                              f"{hint}, or calibrate it per demo with imitate.epsilon_scale")
 
 
+def demo_epsilon(z_s: torch.Tensor, cfg: ImitateConfig, distance: str) -> tuple[float, float]:
+    """(epsilon, motion) for a source demo's latents: `epsilon_scale` x its latent motion per frame
+    when calibrated per demo, else the fixed `epsilon`."""
+    motion = demo_motion(z_s, distance)
+    return (cfg.epsilon_scale * motion if cfg.epsilon_scale > 0 else cfg.epsilon), motion
+
+
 def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, planner: CEMPlanner,
             source_length: int, delta: int, cfg: ImitateConfig, seed: int = 0,
             on_step: Callable[[StepLog], None] | None = None, epsilon: float | None = None) -> Rollout:

@@ -208,10 +208,14 @@ class WorldModel(nn.Module):
                 nxt = self(seq, s[:, :n + 1], a[:, :n + 1])[:, -1:]
                 seq = torch.cat([seq, nxt], dim=1)
             out["rollout"] = latent_loss(seq[:, 1:], h[:, 1:rollout_steps + 1], kind, beta)
-        if self.state_probe is not None:   # on the frozen targets: no gradient reaches the predictor
-            target = (s[..., list(PROBE_DIMS)] - self.probe_mean) / self.probe_std
-            out["probe"] = F.mse_loss(self.state_probe(h), target)
         return out
+
+    def probe_loss(self, h: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """MSE of the state probe on frames h (..., N, D) against their states s (..., 7), in the
+        standardised units it predicts. On the frozen targets: no gradient reaches the predictor."""
+        if self.state_probe is None:
+            raise ValueError("this world model has no state probe (world_model.state_probe: false when trained)")
+        return F.mse_loss(self.state_probe(h), (s[..., list(PROBE_DIMS)] - self.probe_mean) / self.probe_std)
 
     def rollout(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Predict H frames ahead for many action sequences at once (the planner's call).

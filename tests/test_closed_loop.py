@@ -72,7 +72,7 @@ def test_the_state_probe_learns_the_tool_state_and_leaves_the_predictor_alone():
     opt = torch.optim.Adam(wm.state_probe.parameters(), lr=3e-3)
     first = None
     for _ in range(300):
-        loss = wm.losses(h, s, a, 1)["probe"]
+        loss = wm.probe_loss(h, s)
         first = first if first is not None else float(loss.detach())
         opt.zero_grad()
         loss.backward()
@@ -82,7 +82,7 @@ def test_the_state_probe_learns_the_tool_state_and_leaves_the_predictor_alone():
     assert err < 0.1 * s[..., :3].std()
     # the probe's loss sends no gradient into the predictor
     wm.zero_grad()
-    wm.losses(h, s, a, 1)["probe"].backward()
+    wm.probe_loss(h, s).backward()
     assert all(p.grad is None or not p.grad.any() for n, p in wm.named_parameters() if not n.startswith("state_probe"))
 
 
@@ -157,7 +157,7 @@ def test_wilson_interval():
 
 
 def test_epsilon_on_the_wrong_scale_is_refused_and_a_calibrated_one_is_per_demo():
-    from demojepa.imitate import ImitationError, check_epsilon, demo_motion
+    from demojepa.imitate import ImitationError, check_epsilon, demo_epsilon, demo_motion
 
     z_s = torch.arange(8, dtype=torch.float32)[:, None, None].expand(8, N_TOK, DIM) * 0.02
     motion = demo_motion(z_s, "l1")
@@ -169,8 +169,10 @@ def test_epsilon_on_the_wrong_scale_is_refused_and_a_calibrated_one_is_per_demo(
         check_epsilon(1e-5, motion, "l2")
     # a calibrated epsilon (scale x motion) walks the demo exactly as the same fixed value does
     a = _loop(ImitateConfig(epsilon=0.005, max_steps=20))
+    calibrated = ImitateConfig(epsilon=1.0, epsilon_scale=0.25, max_steps=20)   # 0.25 x 0.02 = 0.005
+    assert demo_epsilon(z_s, calibrated, "l1") == pytest.approx((0.005, 0.02))
     b = imitate(PointArm(), lambda x: torch.full((N_TOK, DIM), float(x)), NaiveGoals(z_s, 1),
                 CEMPlanner(PlanConfig(horizon=1, samples=64, elites=8, iterations=4,
                                       init_std=(0.02, 0, 0, 0, 0, 0, 0)), PointWorldModel()),
-                8, 1, ImitateConfig(epsilon=1.0, epsilon_scale=0.25, max_steps=20), epsilon=0.25 * motion)
+                8, 1, calibrated, epsilon=demo_epsilon(z_s, calibrated, "l1")[0])
     assert [s.advanced for s in a.log] == [s.advanced for s in b.log]

@@ -179,7 +179,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, demo_motion, imitate
+    from demojepa.imitate import DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, demo_epsilon, imitate
     from demojepa.planning import CEMPlanner
     from pipelines.camera import CameraSpec
 
@@ -220,8 +220,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
             return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
 
     planner = CEMPlanner(cfg.plan, wm)
-    motion = demo_motion(z_s, cfg.plan.distance)
-    eps = cfg.imitate.epsilon_scale * motion if cfg.imitate.epsilon_scale > 0 else cfg.imitate.epsilon
+    eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance)
     rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, seed=ctx.seed + job.pair,
                       epsilon=eps)
     record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion,
@@ -281,7 +280,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
     for j in {j.pair: j for j in jobs}.values():  # the step limit must let every demo finish
         ss = source.episode_slice(j.source_episode)
         step_limit(ss.stop - ss.start, delta, cfg.imitate)
-    if not cfg.imitate.epsilon_scale:   # a fixed epsilon must be on the demos' scale (the first demo's)
+    if not cfg.imitate.epsilon_scale:   # refuse a fixed epsilon off the demos' scale (the first demo's) up front
         import torch
 
         ss = source.episode_slice(jobs[0].source_episode)
@@ -406,7 +405,7 @@ def _mean(xs) -> float | None:
 
 
 def _cell(r: dict) -> str:
-    lo, hi = r.get("wilson95") or wilson(r["successes"], r["n"])
+    lo, hi = r["wilson95"]
     return f"{r['rate']:.2f} ({r['successes']}/{r['n']}) [{lo:.2f}, {hi:.2f}]"
 
 

@@ -46,9 +46,13 @@ class Stage0Objective:
         with torch.no_grad():
             return self.encoder.latents(batch["rgb"])
 
-    def _losses(self, h, batch):
-        c = self.cfg.stage0
-        return self.module.losses(h, batch["state"], batch["action"], c.rollout_steps, c.loss, c.smooth_l1_beta)
+    def _losses(self, h, batch, kind: str | None = None):
+        """The world model's losses on a window, plus the state probe's when it has one."""
+        c, wm = self.cfg.stage0, self.module
+        parts = wm.losses(h, batch["state"], batch["action"], c.rollout_steps, kind or c.loss, c.smooth_l1_beta)
+        if wm.state_probe is not None:
+            parts["probe"] = wm.probe_loss(h, batch["state"])
+        return parts
 
     def loss(self, batch, g):
         parts = self._losses(self._h(batch), batch)
@@ -58,7 +62,7 @@ class Stage0Objective:
 
     def validate(self, batch, g):
         h = self._h(batch)   # validation reports L1 whatever the training loss, comparable to copy-last
-        parts = self.module.losses(h, batch["state"], batch["action"], self.cfg.stage0.rollout_steps, "l1")
+        parts = self._losses(h, batch, "l1")
         copy_last = (h[:, :-1] - h[:, 1:]).abs().mean()
         out = {**{k: float(v) for k, v in parts.items()}, "copy_last": float(copy_last)}
         if self.module.state_probe is not None:   # the probe's tool-position error in mm
