@@ -6,7 +6,10 @@ For N in {50, 100, 200} samples and H in {1, 3}: the median wall time of one `CE
 (`--iterations` CEM iterations, one batched world-model rollout of all N sequences per iteration),
 over `--repeats` calls after a warm-up, i.e. the planning latency per executed action. In the same
 run, the same CEM with the N sequences rolled out one at a time (`PerSamplePlanner`), and the
-speed-up of batching. Also the encoder cost per observed frame, and both models' parameter
+speed-up of batching; and the same CEM (N = `--loop-samples`, each H) with the attention's 3-D RoPE
+done the previous way (`rope3d_slices`: per axis, pairs swapped by stack / flatten, then cos / sin
+multiplies) against today's one complex multiply (`demojepa.layers.rope3d`), as a ratio measured in
+the same run. Also the encoder cost per observed frame, and both models' parameter
 counts, to set beside V-JEPA 2-AC's ~16 s per action (ViT-g encoder ~1 B + 300 M predictor, GPU).
 Prints one JSON object. Models are freshly initialised unless --checkpoint is given (latency does
 not depend on the weights).
@@ -21,6 +24,7 @@ import time
 
 import torch
 
+import demojepa.layers
 from demojepa.config import load_config
 from demojepa.encoder import VisionTransformer
 from demojepa.planning import CEMPlanner
@@ -43,6 +47,23 @@ class PerSamplePlanner(CEMPlanner):
     @torch.inference_mode()
     def energies(self, z_t, s_t, goal, actions):
         return torch.cat([super(PerSamplePlanner, self).energies(z_t, s_t, goal, a[None]) for a in actions])
+
+
+def rope3d_slices(x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """The RoPE of `demojepa.layers.rope3d` as it was first written (same values): per axis block, the
+    pairs swapped with stack / flatten and multiplied by repeated cos / sin tables, then concatenated."""
+    d = demojepa.layers.rope_dims(x.shape[-1])
+    parts = []
+    for i in range(3):
+        xi, p = x[..., i * d:(i + 1) * d], pos[..., i]
+        omega = 1.0 / 10000 ** (torch.arange(d // 2, dtype=torch.float32) / (d / 2))
+        freq = p.to(torch.float32).unsqueeze(-1) * omega
+        if freq.ndim == 3:
+            freq = freq.unsqueeze(1)
+        cos, sin = freq.cos().repeat_interleave(2, dim=-1), freq.sin().repeat_interleave(2, dim=-1)
+        y1, y2 = xi.unflatten(-1, (-1, 2)).unbind(-1)
+        parts.append(xi * cos + torch.stack((-y2, y1), dim=-1).flatten(-2) * sin)
+    return torch.cat(parts + [x[..., 3 * d:]], dim=-1)
 
 
 def main() -> None:
@@ -94,6 +115,13 @@ def main() -> None:
                 loop_s = median_time(lambda: looped.plan(z_t, s_t, goal, gen), max(1, args.repeats // 2))
                 row["ms_per_action_per_sample_loop"] = 1e3 * loop_s
                 row["batched_speedup"] = loop_s * 1e3 / row["ms_per_action"]
+                fast, demojepa.layers.rope3d = demojepa.layers.rope3d, rope3d_slices
+                try:
+                    slices_s = median_time(lambda: planner.plan(z_t, s_t, goal, gen), args.repeats)
+                finally:
+                    demojepa.layers.rope3d = fast
+                row["ms_per_action_rope_slices"] = 1e3 * slices_s
+                row["rope_speedup"] = slices_s * 1e3 / row["ms_per_action"]
             rows.append(row)
     out["plans"] = rows
     out["vjepa2_ac_reference"] = {"s_per_action": 16, "hardware": "one GPU", "note": "V-JEPA 2-AC: ViT-g encoder "

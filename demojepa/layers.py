@@ -21,26 +21,29 @@ def rope_dims(head_dim: int) -> int:
     return 2 * ((head_dim // 3) // 2)
 
 
-def rotate(x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-    """1-D rotary embedding of the last dim of `x` (..., N, D even) at positions `pos` (N,) or (B, N)."""
-    D = x.shape[-1]
-    omega = 1.0 / 10000 ** (torch.arange(D // 2, dtype=torch.float32, device=x.device) / (D / 2))
-    freq = pos.to(torch.float32).unsqueeze(-1) * omega            # (..., N, D/2)
-    if freq.ndim == 3:                                            # (B, N, D/2) -> broadcast over heads
-        freq = freq.unsqueeze(1)
-    cos = freq.cos().repeat_interleave(2, dim=-1).to(x.dtype)
-    sin = freq.sin().repeat_interleave(2, dim=-1).to(x.dtype)
-    y = x.unflatten(-1, (-1, 2))
-    y1, y2 = y.unbind(-1)
-    y = torch.stack((-y2, y1), dim=-1).flatten(-2)
-    return x * cos + y * sin
+def rope_table(pos: torch.Tensor, head_dim: int) -> torch.Tensor:
+    """Unit complex rotations (N, 3 d / 2) or (B, N, 3 d / 2) for token positions `pos` (..., 3) =
+    (t, row, col): for axis i and pair j, exp(1j * pos_i * omega_j), omega_j = 10000^(-j / (d / 2)),
+    with d = `rope_dims(head_dim)` channels per axis."""
+    d = rope_dims(head_dim)
+    omega = 1.0 / 10000 ** (torch.arange(d // 2, dtype=torch.float32, device=pos.device) / (d / 2))
+    angles = (pos.to(torch.float32).unsqueeze(-1) * omega).flatten(-2)   # (..., N, 3 * d / 2), axis-major
+    return torch.polar(torch.ones_like(angles), angles)
 
 
 def rope3d(x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-    """Rotate `x` (B, heads, N, hd) by token positions `pos` (N, 3) or (B, N, 3) = (t, row, col)."""
-    d = rope_dims(x.shape[-1])
-    parts = [rotate(x[..., i * d:(i + 1) * d], pos[..., i]) for i in range(3)]
-    return torch.cat(parts + [x[..., 3 * d:]], dim=-1)
+    """Rotate `x` (B, heads, N, hd) by token positions `pos` (N, 3) or (B, N, 3) = (t, row, col).
+
+    The first 3 d channels are three blocks of d, one per axis; in each, the pair of channels
+    (2j, 2j + 1) is rotated by the angle pos_axis * omega_j -- done as one complex multiply of the
+    pairs read as complex numbers (x_2j + i x_2j+1) by `rope_table`. The rest are not rotated."""
+    d3 = 3 * rope_dims(x.shape[-1])
+    table = rope_table(pos, x.shape[-1])
+    if table.ndim == 3:                                           # (B, N, .) -> broadcast over heads
+        table = table.unsqueeze(1)
+    pairs = torch.view_as_complex(x[..., :d3].float().unflatten(-1, (-1, 2)).contiguous())
+    rotated = torch.view_as_real(pairs * table).flatten(-2).to(x.dtype)
+    return torch.cat([rotated, x[..., d3:]], dim=-1)
 
 
 class Attention(nn.Module):

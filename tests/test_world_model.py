@@ -141,3 +141,31 @@ def test_encoder_refuses_frames_of_another_size(cfg):
     enc = VisionTransformer(cfg.encoder)
     with pytest.raises(ValueError, match="expects 64x64"):
         enc.encode_frames(torch.zeros(1, 1, 128, 128, 3, dtype=torch.uint8))
+
+
+def test_rope3d_rotates_each_axis_pair_by_its_position():
+    """rope3d against the rotation written out pair by pair: channels (2j, 2j + 1) of axis block i
+    turn by pos_i * 10000^(-j / (d / 2)); leftover channels pass through; norms are kept, and the
+    dot product of a rotated query and key depends only on their position difference."""
+    from demojepa.layers import rope3d, rope_dims
+
+    torch.manual_seed(0)
+    B, heads, N, hd = 2, 3, 5, 32
+    x = torch.randn(B, heads, N, hd)
+    pos = torch.randint(-3, 9, (N, 3))
+    d = rope_dims(hd)
+    want = x.clone()
+    for i in range(3):
+        for j in range(d // 2):
+            angle = pos[:, i].float() * 10000 ** (-j / (d / 2))
+            a, b = x[..., i * d + 2 * j], x[..., i * d + 2 * j + 1]
+            want[..., i * d + 2 * j] = a * angle.cos() - b * angle.sin()
+            want[..., i * d + 2 * j + 1] = b * angle.cos() + a * angle.sin()
+    got = rope3d(x, pos)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(got.norm(dim=-1), x.norm(dim=-1), atol=1e-4, rtol=1e-5)
+    torch.testing.assert_close(rope3d(x, pos.expand(B, N, 3)), got)            # per-sample positions
+    q, k = torch.randn(1, 1, 1, hd), torch.randn(1, 1, 1, hd)
+    p, shift = torch.tensor([[1, 2, 3]]), torch.tensor([[4, -1, 2]])
+    dot = (rope3d(q, p) * rope3d(k, p + shift)).sum()
+    torch.testing.assert_close(dot, (rope3d(q, p + 5) * rope3d(k, p + 5 + shift)).sum(), atol=1e-4, rtol=1e-4)
