@@ -31,34 +31,37 @@ SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.
 # world model's state probe (world_model.state_probe, on in tiny and base)
 PLAN=(--set plan.state_weight="${STATE_WEIGHT:-0}" --set imitate.hold_last=true)
 mkdir -p "$R"
+# run a step, its --json summary to FILE only when it succeeds: a killed step leaves the previous
+# summary intact (the step itself resumes on the next run)
+save() { local out="$1"; shift; "$@" > "$out.part" && mv "$out.part" "$out"; }
 
-$B data generate -c configs/data/workspace.yaml --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
-    -t pick_and_lift -n "$DEMOS" --play "$PLAY" -w "$W" --json > "$R/generate.json"
-$B data retarget --src sawyer --tgt panda --store "$R/panda.zarr" --out "$R/sawyer.zarr" --pairs "$R/pairs.zarr" \
-    -w "$W" --json > "$R/retarget.json"
+save "$R/generate.json" $B data generate -c configs/data/workspace.yaml --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
+    -t pick_and_lift -n "$DEMOS" --play "$PLAY" -w "$W" --json
+save "$R/retarget.json" $B data retarget --src sawyer --tgt panda --store "$R/panda.zarr" --out "$R/sawyer.zarr" --pairs "$R/pairs.zarr" \
+    -w "$W" --json
 [ "$STOP" = data ] && exit 0
 
-$B train encoder --store "$R/panda.zarr" --out "$R/enc" "${C[@]}" --set pretrain.optim.total=1000 --json > "$R/encoder.json"
-$B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}" \
-    --set stage0.optim.total=3000 --set run.ckpt_every=500 --json > "$R/stage0.json"
-$B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json > "$R/eval_world_model.json"
+save "$R/encoder.json" $B train encoder --store "$R/panda.zarr" --out "$R/enc" "${C[@]}" --set pretrain.optim.total=1000 --json
+save "$R/stage0.json" $B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}" \
+    --set stage0.optim.total=3000 --set run.ckpt_every=500 --json
+save "$R/eval_world_model.json" $B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json
 [ "$STOP" = stage0 ] && exit 0
 
 # privileged goals first: can the world model and planner steer at all?
-$B eval imitate --world-model "$R/s0" --pairs "$R/pairs.zarr" -o "$R/oracle" "${C[@]}" "${SPLIT[@]}" "${PLAN[@]}" \
-    -m oracle -m random -n 10 -w "$W" --json > "$R/oracle.json"
+save "$R/oracle.json" $B eval imitate --world-model "$R/s0" --pairs "$R/pairs.zarr" -o "$R/oracle" "${C[@]}" "${SPLIT[@]}" "${PLAN[@]}" \
+    -m oracle -m random -n 10 -w "$W" --json
 [ "$STOP" = oracle ] && exit 0
 
-$B train stage1 --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/s1" "${C[@]}" "${SPLIT[@]}" --fusion conv3d \
-    --set stage1.optim.total=1500 --set run.ckpt_every=500 --json > "$R/stage1.json"
-$B train stage1 --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/s1_meanpool" "${C[@]}" "${SPLIT[@]}" --fusion meanpool \
-    --set stage1.optim.total=1500 --set run.ckpt_every=500 --json > "$R/stage1_meanpool.json"
-$B train stage2 --pairs "$R/pairs.zarr" --stage0 "$R/s0" --stage1 "$R/s1" --out "$R/s2" "${C[@]}" "${SPLIT[@]}" \
-    --set stage2.optim.total=500 --json > "$R/stage2.json"
-$B eval predictor --checkpoint "$R/s1" --pairs "$R/pairs.zarr" --json > "$R/eval_predictor.json"
+save "$R/stage1.json" $B train stage1 --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/s1" "${C[@]}" "${SPLIT[@]}" --fusion conv3d \
+    --set stage1.optim.total=1500 --set run.ckpt_every=500 --json
+save "$R/stage1_meanpool.json" $B train stage1 --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/s1_meanpool" "${C[@]}" "${SPLIT[@]}" --fusion meanpool \
+    --set stage1.optim.total=1500 --set run.ckpt_every=500 --json
+save "$R/stage2.json" $B train stage2 --pairs "$R/pairs.zarr" --stage0 "$R/s0" --stage1 "$R/s1" --out "$R/s2" "${C[@]}" "${SPLIT[@]}" \
+    --set stage2.optim.total=500 --json
+save "$R/eval_predictor.json" $B eval predictor --checkpoint "$R/s1" --pairs "$R/pairs.zarr" --json
 [ "$STOP" = stage2 ] && exit 0
 
-$B eval imitate --world-model "$R/s2" --pairs "$R/pairs.zarr" -o "$R/imitate" "${C[@]}" "${PLAN[@]}" \
+save "$R/imitate.json" $B eval imitate --world-model "$R/s2" --pairs "$R/pairs.zarr" -o "$R/imitate" "${C[@]}" "${PLAN[@]}" \
     --meanpool "$R/s1_meanpool" -m demojepa -m demojepa-meanpool -m naive -m oracle -m random -n 10 -w "$W" \
-    --json > "$R/imitate.json"
+    --json
 cat "$R/imitate/results.md"
