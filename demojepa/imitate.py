@@ -144,17 +144,22 @@ class NaiveGoals(GoalSource):
         return self.z_s[i + self.delta]
 
 
+def matched_target_frame(frame_map: np.ndarray, source_index: int) -> int:
+    """The paired target recording's frame matched to source frame `source_index`: the first target
+    frame whose source frame (`frame_map`: target frame -> source frame, monotone) is at or past it."""
+    j = int(np.searchsorted(np.asarray(frame_map), source_index, side="left"))
+    return min(j, len(frame_map) - 1)
+
+
 class OracleGoals(GoalSource):
     """The paired target recording's latent at the frame matched to source frame `i + Delta`
-    (`frame_map`: target frame -> source frame, monotone; the first target frame whose source frame
-    is at or past `i + Delta`)."""
+    (`matched_target_frame`)."""
 
     def __init__(self, z_target: torch.Tensor, frame_map: np.ndarray, delta: int):
         self.z_target, self.frame_map, self.delta = z_target, np.asarray(frame_map), delta
 
     def target_index(self, source_index: int) -> int:
-        j = int(np.searchsorted(self.frame_map, source_index, side="left"))
-        return min(j, len(self.z_target) - 1)
+        return min(matched_target_frame(self.frame_map, source_index), len(self.z_target) - 1)
 
     def goal(self, i, z_t):
         return self.z_target[self.target_index(i + self.delta)]
@@ -172,8 +177,9 @@ class RandomGoals(GoalSource):
 # ---------------------------------------------------------------------- the loop
 @dataclass
 class StepLog:
-    """One executed step: source index `i` of the active goal, distance `D = d(z_next, goal)`, CEM
-    energies per iteration, the executed action, whether `i` advanced."""
+    """One executed step k: source index `i` of the active goal after the step, distance
+    `D = d(z_next, goal)` to the goal planned toward, CEM energies per iteration, the executed
+    action, whether `i` advanced, and the arm's measured state after the step (7,)."""
 
     k: int
     i: int
@@ -181,6 +187,7 @@ class StepLog:
     energies: list[float]
     action: list[float]
     advanced: bool
+    state: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -205,6 +212,24 @@ class Rollout:
                 "energy_first_iter": float(np.mean([x[0] for x in e])) if e else None,
                 "energy_last_iter": float(np.mean([x[-1] for x in e])) if e else None,
                 "distance_mean": float(np.mean([s.distance for s in self.log])) if self.log else None}
+
+
+def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int) -> dict:
+    """How closely the arm followed the paired target recording in space, a diagnostic independent
+    of latents: per step, the tool position after it against the recording's at the frame of the goal
+    planned toward (the goal of source index i before the step, i + Delta matched by
+    `matched_target_frame`), in mm; and the last position against the recording's last frame, where
+    the demo ended (for `reach`: at the marker). `target_states` (T, 7) of the paired recording."""
+    if not log:
+        return {"tcp_error_median_mm": None, "tcp_error_final_mm": None}
+    target_states = np.asarray(target_states, dtype=np.float64)
+    errors, i_before = [], 0
+    for step in log:
+        j = matched_target_frame(frame_map, i_before + delta)
+        errors.append(1e3 * float(np.linalg.norm(np.asarray(step.state[:3]) - target_states[j, :3])))
+        i_before = step.i
+    final = 1e3 * float(np.linalg.norm(np.asarray(log[-1].state[:3]) - target_states[-1, :3]))
+    return {"tcp_error_median_mm": float(np.median(errors)), "tcp_error_final_mm": final}
 
 
 def step_limit(source_length: int, delta: int, cfg: ImitateConfig) -> int:
@@ -284,7 +309,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
             walked = i + delta > source_length - 1      # the last goal was reached: the demo is walked through
             if walked and cfg.hold_last:
                 i = source_length - 1 - delta          # keep planning to the last goal
-            entry = StepLog(k, i, D, plan.energies, action.tolist(), advanced)
+            entry = StepLog(k, i, D, plan.energies, action.tolist(), advanced, np.asarray(s, float).tolist())
             out.log.append(entry)
             out.frames.append(rgb)
             out.shown.append(min(i + delta, source_length - 1))

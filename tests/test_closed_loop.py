@@ -176,3 +176,26 @@ def test_epsilon_on_the_wrong_scale_is_refused_and_a_calibrated_one_is_per_demo(
                                       init_std=(0.02, 0, 0, 0, 0, 0, 0)), PointWorldModel()),
                 8, 1, calibrated, epsilon=demo_epsilon(z_s, calibrated, "l1")[0])
     assert [s.advanced for s in a.log] == [s.advanced for s in b.log]
+
+
+def test_tracking_measures_the_arm_against_the_recording_at_the_goal_planned_toward():
+    """Per step the tool position is compared with the paired recording's at the frame of the goal
+    in effect *during* the step (source index i before it, + Delta, through the frame map); the
+    final error is against the recording's last frame."""
+    from demojepa.imitate import StepLog, matched_target_frame, tracking
+
+    T, delta = 8, 2
+    target = np.zeros((T, 7))
+    target[:, 0] = 0.01 * np.arange(T)                           # the recording moves 1 cm per frame in x
+    frame_map = np.arange(T)                                     # same pace as the source
+    assert matched_target_frame(frame_map, 3) == 3 and matched_target_frame(frame_map, 99) == T - 1
+    # the arm is exactly where the recording is at each planned-toward goal frame, goals advancing every step
+    log = [StepLog(k, k + 1, 0.0, [], [0.0] * 7, True, target[min(k + delta, T - 1)].tolist()) for k in range(5)]
+    out = tracking(log, target, frame_map, delta)
+    assert out["tcp_error_median_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert out["tcp_error_final_mm"] == pytest.approx(10.0 * (T - 1 - (4 + delta)))   # 1 frame short of the end
+    # stuck at i = 0: every step is measured against goal frame Delta, here 5 mm off in y
+    stuck = [StepLog(k, 0, 0.1, [], [0.0] * 7, False, (target[delta] + [0, 0.005, 0, 0, 0, 0, 0]).tolist())
+             for k in range(3)]
+    assert tracking(stuck, target, frame_map, delta)["tcp_error_median_mm"] == pytest.approx(5.0)
+    assert tracking([], target, frame_map, delta) == {"tcp_error_median_mm": None, "tcp_error_final_mm": None}

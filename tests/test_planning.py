@@ -183,10 +183,15 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     for r in recs:
         assert r["task"] == "push_button" and r["reason"] in ("success", "demo_end", "step_limit"), r["reason"]
         assert 1 <= r["steps"] <= 40 and len(r["log"]) == r["steps"]
+        assert all(len(s["state"]) == 7 for s in r["log"])          # the arm's state after each step
+        # tracking in mm (a tiny model's arm may wander far: up to 40 steps of 5 cm)
+        assert 0 <= r["tcp_error_median_mm"] < 2100 and 0 <= r["tcp_error_final_mm"] < 2100
     planned = [r for r in recs if r["method"] != "random"]
     assert all(len(s["energies"]) == 2 for r in planned for s in r["log"])
     row = summary["per_task"]["push_button"]
     assert set(row) >= {"suite", "demojepa", "oracle", "random"} and row["suite"] == "grounding"
+    assert row["oracle"]["tcp_error_final_mm"] == recs[[r["method"] for r in recs].index("oracle")]["tcp_error_final_mm"]
+    assert "Tracking of the paired target recording" in (tmp_path / "ev" / "results.md").read_text()
     for f in ("results.md", "results.csv", "results.json", "success.png"):
         assert (tmp_path / "ev" / f).stat().st_size > 0
     assert len(summary["videos"]) == 3

@@ -179,7 +179,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, demo_epsilon, imitate
+    from demojepa.imitate import (DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, demo_epsilon, imitate,
+                                  tracking)
     from demojepa.planning import CEMPlanner
     from pipelines.camera import CameraSpec
 
@@ -194,6 +195,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     pair = pairs.pair(job.pair)
     ss = pairs.source.episode_slice(job.source_episode)
     src = pairs.source.frames("rgb", ss.start, ss.stop)
+    ts = pairs.target.episode_slice(job.target_episode)
     with torch.inference_mode():
         z_s = encoder.latents(torch.from_numpy(src)[None])[0]
     if job.method == "demojepa":
@@ -203,7 +205,6 @@ def run_job(item: tuple[Context, Job]) -> dict:
     elif job.method == "naive":
         goals = NaiveGoals(z_s, delta)
     elif job.method == "oracle":
-        ts = pairs.target.episode_slice(job.target_episode)
         with torch.inference_mode():
             z_o = encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
         goals = OracleGoals(z_o, pair["frame_map"], delta)
@@ -224,6 +225,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, seed=ctx.seed + job.pair,
                       epsilon=eps)
     record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion,
+              **tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta),
               "log": [asdict(s) for s in rollout.log]}
     if job.video and rollout.frames:
         from pipelines.video import side_by_side, write_mp4
@@ -389,7 +391,10 @@ def _rate(rs: list[dict]) -> dict:
     k = int(sum(r["success"] for r in rs))
     return {"rate": float(np.mean([r["success"] for r in rs])), "n": len(rs), "successes": k,
             "wilson95": list(wilson(k, len(rs))),
-            "steps_mean": float(np.mean([r.get("steps", 0) for r in rs]))}
+            "steps_mean": float(np.mean([r.get("steps", 0) for r in rs])),
+            # the arm against the paired target recording (`imitate.tracking`), median over rollouts
+            "tcp_error_median_mm": _median([r.get("tcp_error_median_mm") for r in rs]),
+            "tcp_error_final_mm": _median([r.get("tcp_error_final_mm") for r in rs])}
 
 
 def _progress(r: dict) -> float | None:
@@ -402,6 +407,11 @@ def _progress(r: dict) -> float | None:
 def _mean(xs) -> float | None:
     xs = [x for x in xs if x is not None]
     return float(np.mean(xs)) if xs else None
+
+
+def _median(xs) -> float | None:
+    xs = [x for x in xs if x is not None]
+    return float(np.median(xs)) if xs else None
 
 
 def _cell(r: dict) -> str:
@@ -430,8 +440,21 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
     lines.append("| | seconds per planned action | " + " | ".join(
         f"{per[m]['seconds_per_step']:.2f}" if per.get(m, {}).get("seconds_per_step") is not None else "-"
         for m in methods) + " |")
-    return ("\n".join(lines) + "\n\nSuccess rate (successes / rollouts) [Wilson 95 % interval]; suite "
-            "averages are means of the per-task rates.\n")
+    lines += ["", "Success rate (successes / rollouts) [Wilson 95 % interval]; suite averages are means of "
+              "the per-task rates.", "",
+              "Tracking of the paired target recording (`imitate.tracking`), median over rollouts: the tool "
+              "position after each step against the recording's at the goal's frame (median over steps) / "
+              "at the end against the recording's last frame, mm:", "",
+              "| task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 1)]
+    for t, row in summary["per_task"].items():
+        lines.append(f"| {t} | " + " | ".join(_mm(row.get(m)) for m in methods) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _mm(r: dict | None) -> str:
+    if not r or r.get("tcp_error_median_mm") is None:
+        return "-"
+    return f"{r['tcp_error_median_mm']:.0f} / {r['tcp_error_final_mm']:.0f}"
 
 
 def write_reports(out: Path, summary: dict, methods: list[str]) -> None:
