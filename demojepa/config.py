@@ -222,6 +222,12 @@ class PlanConfig(_Strict):
     freeze_rotation: bool = True    # plan translation and gripper only (V-JEPA 2-AC)
     warm_start: bool = False        # start M from the previous plan shifted by one step (MPC), not from 0
     state_weight: float = 0.0       # + w x state_distance(s_{t+H}, probe(goal)): the proprioceptive term (0: the paper)
+    # "search": dgripper sampled with the rest (std init_std[6]); "branches": two CEM searches over the
+    # arm's motion, one keeping the gripper (dgripper 0), one toggling it at the first step (+-gripper_toggle:
+    # close if the measured closing fraction is below 0.25, else open), the lower final energy wins
+    # (the paper's deploy code's two-branch option, for the latched gripper's binary choice)
+    gripper: Literal["search", "branches"] = "search"
+    gripper_toggle: float = 0.5     # |dgripper| of the toggling branch (recorded closes: 0.5-0.8 in one frame)
 
     @model_validator(mode="after")
     def _check(self):
@@ -237,6 +243,8 @@ class PlanConfig(_Strict):
             raise ValueError("gripper_range must contain 0")
         if self.state_weight < 0:
             raise ValueError("state_weight must be >= 0")
+        if self.gripper == "branches" and not 0 < self.gripper_toggle <= self.gripper_range[1]:
+            raise ValueError(f"gripper_toggle must be in (0, gripper_range[1] = {self.gripper_range[1]}]")
         return self
 
 

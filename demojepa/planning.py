@@ -19,6 +19,12 @@ integrated from candidate i's actions (exact, as V-JEPA 2-AC advances the pose) 
 tool position and gripper the world model's state probe reads off the goal latent. w = 0 is the
 paper's energy.
 
+With `gripper: branches` the gripper is not searched: CEM runs twice over the arm's motion, with
+dgripper 0 throughout (keep) and with dgripper +-`gripper_toggle` at the first step (toggle: close
+when the measured closing fraction is below 0.25, else open), and the branch of lower final energy
+is returned -- a binary choice for the target arm's latched gripper, which averaging elites' dgripper
+rarely pushes past the latch threshold.
+
 Bounds (`PlanConfig`): |dxyz| <= max_translation (the sequence is scaled down, direction kept),
 |drpy_j| <= max_rotation (or drpy = 0 with `freeze_rotation`), dgripper in `gripper_range`.
 """
@@ -117,7 +123,25 @@ class CEMPlanner:
         cfg = self.cfg
         z_t, goal = z_t.to(self.device), goal.to(self.device)
         s_t = torch.as_tensor(s_t, dtype=torch.float32).to(self.device)
-        M, S = self.initial_mean(), self._init_std.expand(cfg.horizon, 7).clone()
+        M0, S0 = self.initial_mean(), self._init_std.expand(cfg.horizon, 7).clone()
+        if cfg.gripper == "search":
+            result = self._cem(z_t, s_t, goal, M0, S0, generator)
+        else:
+            toggle = cfg.gripper_toggle if float(s_t[6]) < 0.25 else -cfg.gripper_toggle
+            results = []
+            for first in (0.0, toggle):                    # keep, toggle
+                M, S = M0.clone(), S0.clone()
+                M[:, 6], S[:, 6] = 0.0, 0.0
+                M[0, 6] = first
+                results.append(self._cem(z_t, s_t, goal, M, S, generator, fixed_gripper=M[:, 6]))
+            result = min(results, key=lambda r: r.energy)
+        self._previous = result.actions
+        return result
+
+    def _cem(self, z_t, s_t, goal, M, S, generator, fixed_gripper: torch.Tensor | None = None) -> PlanResult:
+        """L iterations of CEM from N(M, diag(S^2)); with `fixed_gripper` (H,) dgripper is held there."""
+        cfg = self.cfg
+        floor = torch.full_like(S, cfg.min_std) * (S > 0)
         history = []
         for _ in range(cfg.iterations):
             candidates = self.sample(M, S, cfg.samples, generator)
@@ -126,9 +150,10 @@ class CEMPlanner:
             elites = candidates[elite_idx]
             M = cfg.momentum * M + (1 - cfg.momentum) * elites.mean(dim=0)
             S = cfg.momentum * S + (1 - cfg.momentum) * elites.std(dim=0, unbiased=False)
-            S = torch.maximum(S, torch.full_like(S, cfg.min_std) * (self._init_std > 0))
+            S = torch.maximum(S, floor)
+            if fixed_gripper is not None:
+                M[:, 6], S[:, 6] = fixed_gripper, 0.0
             history.append(float(e[elite_idx].mean()))
         M = project(M, cfg)
-        self._previous = M
         final = float(self.energies(z_t, s_t, goal, M[None])[0])
         return PlanResult(M, history, final, S)

@@ -5,6 +5,7 @@
 #   bash scripts/closed_loop.sh [OUT]            tiny preset, 2-core CPU (default OUT: runs/cl)
 #   bash scripts/closed_loop.sh OUT --base       the GPU twin: the `base` preset, same steps
 #   STOP_AFTER=stage0 bash scripts/closed_loop.sh   stop after a step (data, stage0, oracle, stage2)
+#   S0_STEPS=3000 bash scripts/closed_loop.sh OUT   stage 0's length (default 6000; a new OUT per value)
 #
 # Data: the Panda through the workspace camera (configs/data/workspace.yaml): DEMOS planner demos and
 # PLAY task-agnostic play episodes (noisy replays, reaches, pushes, grasp attempts) per task, in the
@@ -23,6 +24,7 @@ PRESET=tiny
 B=.venv/bin/djepa
 DEMOS="${DEMOS:-40}"
 PLAY="${PLAY:-25}"
+S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
 W="${WORKERS:-2}"
 STOP="${STOP_AFTER:-}"
 C=(--config "$PRESET" --set data.val_fraction=0.25)
@@ -43,7 +45,7 @@ save "$R/retarget.json" $B data retarget --src sawyer --tgt panda --store "$R/pa
 
 save "$R/encoder.json" $B train encoder --store "$R/panda.zarr" --out "$R/enc" "${C[@]}" --set pretrain.optim.total=1000 --json
 save "$R/stage0.json" $B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}" \
-    --set stage0.optim.total=3000 --set run.ckpt_every=500 --json
+    --set stage0.optim.total="$S0_STEPS" --set run.ckpt_every=500 --json
 save "$R/eval_world_model.json" $B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json
 [ "$STOP" = stage0 ] && exit 0
 

@@ -199,3 +199,17 @@ def test_tracking_measures_the_arm_against_the_recording_at_the_goal_planned_tow
              for k in range(3)]
     assert tracking(stuck, target, frame_map, delta)["tcp_error_median_mm"] == pytest.approx(5.0)
     assert tracking([], target, frame_map, delta) == {"tcp_error_median_mm": None, "tcp_error_final_mm": None}
+
+
+def test_an_evaluation_written_before_a_plan_field_existed_still_resumes():
+    """run.json of an older version lacks fields added since (at their defaults): not a change of
+    settings; a real change still is."""
+    from demojepa.config import load_config
+    from demojepa.evaluate.imitation import _with_defaults
+
+    cfg = load_config("tiny")
+    now = {"world_model": "w", "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json")}
+    old = {**now, "plan": {k: v for k, v in now["plan"].items() if k not in ("gripper", "gripper_toggle")}}
+    assert _with_defaults(old) == _with_defaults(now)
+    changed = {**now, "plan": {**now["plan"], "samples": 32}}
+    assert _with_defaults(changed)["plan"] != _with_defaults(now)["plan"]

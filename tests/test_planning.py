@@ -48,6 +48,26 @@ def test_cem_finds_the_minimum_of_a_quadratic_energy():
     assert torch.allclose(res2.actions.sum(0)[:3], a_star[:3], atol=3e-3)
 
 
+def test_two_branch_gripper_picks_keep_or_toggle_by_energy_and_plans_the_motion():
+    """`gripper: branches`: with a goal reached by moving *and* closing, the toggling branch (close:
+    the gripper is open) wins and its motion is planned; with a goal reached by moving only, keep
+    wins (dgripper 0). Closed gripper: the toggle opens."""
+    wm = LinearWorldModel(2)
+    z_t = torch.zeros(N_TOK, DIM)
+    cfg = PlanConfig(horizon=2, samples=200, elites=20, iterations=6, distance="l2", gripper="branches",
+                     gripper_toggle=0.5)
+    move = torch.tensor([0.02, -0.01, 0.01, 0.0, 0.0, 0.0, 0.0])
+    for state_g, want in ((0.0, 0.5), (0.0, 0.0), (1.0, -0.5)):
+        a_star = move + torch.tensor([0.0] * 6 + [want])
+        goal = z_t + wm.effect(a_star)
+        s_t = torch.tensor([0.0] * 6 + [state_g])
+        res = CEMPlanner(cfg, wm).plan(z_t, s_t, goal, torch.Generator().manual_seed(0))
+        assert float(res.actions[0, 6]) == pytest.approx(want) and float(res.actions[1, 6]) == 0.0
+        assert torch.allclose(res.actions.sum(0)[:3], move[:3], atol=3e-3), res.actions
+    with pytest.raises(ValueError, match="gripper_toggle"):
+        PlanConfig(gripper="branches", gripper_toggle=2.0)
+
+
 def test_cem_respects_its_bounds_and_is_deterministic():
     wm = LinearWorldModel(1)
     z_t = torch.zeros(N_TOK, DIM)
