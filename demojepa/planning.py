@@ -133,7 +133,7 @@ class CEMPlanner:
                 M, S = M0.clone(), S0.clone()
                 M[:, 6], S[:, 6] = 0.0, 0.0
                 M[0, 6] = first
-                results.append(self._cem(z_t, s_t, goal, M, S, generator, fixed_gripper=M[:, 6]))
+                results.append(self._cem(z_t, s_t, goal, M, S, generator, fixed_gripper=M[:, 6].clone()))
             result = min(results, key=lambda r: r.energy)
         self._previous = result.actions
         return result
