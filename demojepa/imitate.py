@@ -159,7 +159,7 @@ class OracleGoals(GoalSource):
         self.z_target, self.frame_map, self.delta = z_target, np.asarray(frame_map), delta
 
     def target_index(self, source_index: int) -> int:
-        return min(matched_target_frame(self.frame_map, source_index), len(self.z_target) - 1)
+        return matched_target_frame(self.frame_map, source_index)   # frame_map has one entry per target frame
 
     def goal(self, i, z_t):
         return self.z_target[self.target_index(i + self.delta)]

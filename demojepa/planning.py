@@ -130,10 +130,9 @@ class CEMPlanner:
             toggle = cfg.gripper_toggle if float(s_t[6]) < 0.25 else -cfg.gripper_toggle
             results = []
             for first in (0.0, toggle):                    # keep, toggle
-                M, S = M0.clone(), S0.clone()
-                M[:, 6], S[:, 6] = 0.0, 0.0
-                M[0, 6] = first
-                results.append(self._cem(z_t, s_t, goal, M, S, generator, fixed_gripper=M[:, 6].clone()))
+                fixed = torch.zeros(cfg.horizon)
+                fixed[0] = first
+                results.append(self._cem(z_t, s_t, goal, M0, S0, generator, fixed_gripper=fixed))
             result = min(results, key=lambda r: r.energy)
         self._previous = result.actions
         return result
@@ -141,6 +140,9 @@ class CEMPlanner:
     def _cem(self, z_t, s_t, goal, M, S, generator, fixed_gripper: torch.Tensor | None = None) -> PlanResult:
         """L iterations of CEM from N(M, diag(S^2)); with `fixed_gripper` (H,) dgripper is held there."""
         cfg = self.cfg
+        if fixed_gripper is not None:
+            M, S = M.clone(), S.clone()
+            M[:, 6], S[:, 6] = fixed_gripper, 0.0
         floor = torch.full_like(S, cfg.min_std) * (S > 0)
         history = []
         for _ in range(cfg.iterations):
