@@ -8,8 +8,8 @@ over `--repeats` calls after a warm-up, i.e. the planning latency per executed a
 run, the same CEM with the N sequences rolled out one at a time (`PerSamplePlanner`), and the
 speed-up of batching; and the same CEM (N = `--loop-samples`, each H) with the attention's 3-D RoPE
 done the previous way (`rope3d_slices`: per axis, pairs swapped by stack / flatten, then cos / sin
-multiplies) against today's one complex multiply (`demojepa.layers.rope3d`), as a ratio measured in
-the same run. Also the encoder cost per observed frame, and both models' parameter
+multiplies) against today's one complex multiply (`demojepa.layers.rope3d`), and under bfloat16
+autocast, each as a ratio measured in the same run. Also the encoder cost per observed frame, and both models' parameter
 counts, to set beside V-JEPA 2-AC's ~16 s per action (ViT-g encoder ~1 B + 300 M predictor, GPU).
 Prints one JSON object. Models are freshly initialised unless --checkpoint is given (latency does
 not depend on the weights).
@@ -122,6 +122,10 @@ def main() -> None:
                     demojepa.layers.rope3d = fast
                 row["ms_per_action_rope_slices"] = 1e3 * slices_s
                 row["rope_speedup"] = slices_s * 1e3 / row["ms_per_action"]
+                with torch.autocast("cpu", dtype=torch.bfloat16):   # pays only where the CPU has bf16 matmuls
+                    bf16_s = median_time(lambda: planner.plan(z_t, s_t, goal, gen), args.repeats)
+                row["ms_per_action_bf16_autocast"] = 1e3 * bf16_s
+                row["bf16_autocast_speedup"] = row["ms_per_action"] / (1e3 * bf16_s)
             rows.append(row)
     out["plans"] = rows
     out["vjepa2_ac_reference"] = {"s_per_action": 16, "hardware": "one GPU", "note": "V-JEPA 2-AC: ViT-g encoder "
