@@ -10,13 +10,18 @@ number of workers or on which worker finished first. `OrderedPool` hides the exe
 
 A worker that dies (killed, out of memory) loses only its in-flight items: the pool is restarted and
 they run again; an item in flight during two crashes becomes a failure. An exception raised by the
-work function becomes a failure too, never a crash of the run.
+work function becomes a failure too, never a crash of the run. A worker whose parent dies (even by
+`kill -9`, which runs no clean-up) exits within `PARENT_POLL_S`: a watchdog thread in every worker
+sees the parent gone (`os.getppid()` changed), so no orphan keeps computing, writing or holding
+memory beside the rerun.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -24,6 +29,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 _STATE: dict[str, Any] = {}
+PARENT_POLL_S = 0.5  # how often a worker checks that its parent is alive, seconds
 
 
 def worker_cache(name: str, factory: Callable[[], Any]) -> Any:
@@ -34,8 +40,19 @@ def worker_cache(name: str, factory: Callable[[], Any]) -> Any:
     return _STATE[name]
 
 
-def _worker_init() -> None:
+def _exit_with_parent(parent: int) -> None:
+    """Watchdog loop of a worker: exit at once (no clean-up: the parent owns every output) when the
+    process that started it is gone. An orphan is re-parented (to init or a subreaper), so its
+    parent pid changes; polling it works where `prctl(PR_SET_PDEATHSIG)` is missing (macOS) and does
+    not depend on which of the parent's threads spawned the worker."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    threading.Thread(target=_exit_with_parent, args=(parent,), name="parent-watchdog", daemon=True).start()
 
 
 class _SerialPool:
@@ -57,7 +74,8 @@ class _SerialPool:
 
 class _ProcessPool(ProcessPoolExecutor):
     def __init__(self, workers: int):
-        super().__init__(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+        super().__init__(max_workers=workers, mp_context=mp.get_context("spawn"),
+                         initializer=_worker_init, initargs=(os.getpid(),))
         self.slots = workers
 
 

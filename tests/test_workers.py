@@ -1,0 +1,50 @@
+"""The process pool behind every `-w N` stage: workers never outlive their parent."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+# a parent that starts a 2-worker pool, puts each worker into a 2-minute item, prints their pids
+PARENT = textwrap.dedent("""
+    import sys, time
+    from pipelines.workers import OrderedPool
+    pool = OrderedPool(time.sleep, lambda item, why: None, workers=2)
+    for _ in range(4):
+        pool.submit(120)
+    time.sleep(4)                      # both workers started and sleeping in their item
+    print(*pool._pool._processes, flush=True)
+    time.sleep(600)
+""")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"   # an unreaped zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+def test_workers_exit_when_the_parent_is_killed():
+    parent = subprocess.Popen([sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True,
+                              cwd=os.path.dirname(os.path.dirname(__file__)))
+    workers: list[int] = []
+    try:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert len(workers) == 2 and all(_alive(p) for p in workers)
+        os.kill(parent.pid, signal.SIGKILL)               # no clean-up runs in the parent
+        parent.wait()
+        deadline = time.monotonic() + 10
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in workers), "a worker outlived its killed parent"
+    finally:
+        parent.kill()
+        for p in workers:                                 # never leave one behind, pass or fail
+            try:
+                os.kill(p, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
