@@ -839,18 +839,14 @@ def _zarr_exists(path: str) -> bool:
 
 def _lock(path: str) -> int:
     """Take the exclusive writer lock on a local store directory; returns the fd to close."""
-    import fcntl
+    from pipelines.locking import DirectoryBusy, lock_directory
 
     try:
-        fd = os.open(_local_path(path), os.O_RDONLY)
+        return lock_directory(_local_path(path), "store")
+    except DirectoryBusy:
+        raise StoreError(f"store {path} is open for writing by another process (one writer per store)") from None
     except OSError as e:
         raise StoreError(f"cannot open {path} for writing: {e.strerror}") from e
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        raise StoreError(f"store {path} is open for writing by another process (one writer per store)") from None
-    return fd
 
 
 def _commit_value(ends: zarr.Array, n: int, value: int) -> None:

@@ -218,6 +218,13 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     # resume: nothing to do, no duplicate lines; other settings are refused with the field named
     assert runner.invoke(app, args).exit_code == 0
     assert len((tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()) == 3
+    # a second evaluation into a directory another one is writing is refused, the log untouched
+    from pipelines.locking import locked_directory
+
+    with locked_directory(tmp_path / "ev", "evaluation directory"):
+        res = runner.invoke(app, args)
+    assert res.exit_code != 0 and "in use by another process" in res.output
+    assert len((tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()) == 3
     res = runner.invoke(app, args + ["--set", "plan.samples=32"])
     assert res.exit_code != 0 and "plan" in res.output
     # bad input, named

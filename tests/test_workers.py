@@ -48,3 +48,31 @@ def test_workers_exit_when_the_parent_is_killed():
                 os.kill(p, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def test_one_writer_per_run_directory_and_a_killed_holder_frees_it(tmp_path):
+    """A training run into a directory another process trains into is refused before it writes;
+    the lock dies with its holder (kill -9), so a rerun is never blocked by a stale lock."""
+    import pytest
+
+    from demojepa.config import OptimConfig, RunConfig
+    from demojepa.train.loop import fit
+    from pipelines.locking import DirectoryBusy, lock_directory
+
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import time
+        from pipelines.locking import lock_directory
+        lock_directory({str(tmp_path)!r}, "run directory")
+        print("locked", flush=True)
+        time.sleep(600)
+    """)], stdout=subprocess.PIPE, text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(DirectoryBusy, match="in use by another process"):
+            fit(None, [], OptimConfig(), RunConfig(), tmp_path, {})      # refused before any use of its inputs
+        assert list(tmp_path.iterdir()) == []                            # nothing written
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+        os.close(lock_directory(tmp_path, "run directory"))              # free again
+    finally:
+        holder.kill()

@@ -279,6 +279,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
                    predictor: str | None = None, meanpool: str | None = None, tasks: list[str] | None = None,
                    videos: int = 1, seed: int = 0, progress: Callable[[dict], None] | None = None) -> dict:
     """Run (or resume) the evaluation; returns the summary written to `out/results.json`."""
+    from pipelines.locking import locked_directory
     from pipelines.workers import OrderedPool
 
     suites = suites_of(suite)
@@ -306,47 +307,48 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ident = _identity(ctx, delta)
-    run_file = out / "run.json"
-    if run_file.exists():
-        before, now = _with_defaults(json.loads(run_file.read_text())), _with_defaults(ident)
-        diff = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
-        if diff:
-            raise ImitationError(f"{out} holds an evaluation with other settings ({', '.join(diff)}); "
-                                 f"use another --out or delete it")
-    else:
-        run_file.write_text(json.dumps(ident, indent=2))
-    log_path = out / "rollouts.jsonl"
-    done = _read_done(log_path)
-    todo = [j for j in jobs if j.key not in done]
-    results = {j.key: done[j.key] for j in jobs if j.key in done}
-    pool = OrderedPool(run_job, _failed, workers=min(workers, max(1, len(todo))))
-    state = {"done": len(results), "total": len(jobs), "success": sum(r["success"] for r in results.values())}
-    if progress:
-        progress(dict(state))
-    try:
-        queue = list(todo)
-        with open(log_path, "a") as log:
-            while queue or pool.pending:
-                while queue and pool.in_flight < pool.capacity:
-                    pool.submit((ctx, queue.pop(0)))
-                for _, (_, job), record in pool.ready():
-                    results[job.key] = record
-                    log.write(json.dumps(record, default=float) + "\n")
-                    log.flush()
-                    os.fsync(log.fileno())
-                    state["done"] += 1
-                    state["success"] += bool(record["success"])
-                    if progress:
-                        progress({**state, "last": {k: record.get(k) for k in ("method", "task", "success", "reason")}})
-    finally:
-        pool.close()
-    summary = summarise([results[j.key] for j in jobs], methods, split)
-    summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
-                    "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
-                    "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json"),
-                    "out": str(out)})
-    write_reports(out, summary, methods)
+    with locked_directory(out, "evaluation directory"):   # one evaluation per --out at a time
+        ident = _identity(ctx, delta)
+        run_file = out / "run.json"
+        if run_file.exists():
+            before, now = _with_defaults(json.loads(run_file.read_text())), _with_defaults(ident)
+            diff = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+            if diff:
+                raise ImitationError(f"{out} holds an evaluation with other settings ({', '.join(diff)}); "
+                                     f"use another --out or delete it")
+        else:
+            run_file.write_text(json.dumps(ident, indent=2))
+        log_path = out / "rollouts.jsonl"
+        done = _read_done(log_path)
+        todo = [j for j in jobs if j.key not in done]
+        results = {j.key: done[j.key] for j in jobs if j.key in done}
+        pool = OrderedPool(run_job, _failed, workers=min(workers, max(1, len(todo))))
+        state = {"done": len(results), "total": len(jobs), "success": sum(r["success"] for r in results.values())}
+        if progress:
+            progress(dict(state))
+        try:
+            queue = list(todo)
+            with open(log_path, "a") as log:
+                while queue or pool.pending:
+                    while queue and pool.in_flight < pool.capacity:
+                        pool.submit((ctx, queue.pop(0)))
+                    for _, (_, job), record in pool.ready():
+                        results[job.key] = record
+                        log.write(json.dumps(record, default=float) + "\n")
+                        log.flush()
+                        os.fsync(log.fileno())
+                        state["done"] += 1
+                        state["success"] += bool(record["success"])
+                        if progress:
+                            progress({**state, "last": {k: record.get(k) for k in ("method", "task", "success", "reason")}})
+        finally:
+            pool.close()
+        summary = summarise([results[j.key] for j in jobs], methods, split)
+        summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
+                        "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
+                        "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json"),
+                        "out": str(out)})
+        write_reports(out, summary, methods)
     return summary
 
 

@@ -37,6 +37,7 @@ from demojepa.checkpoint import (CheckpointError, latest_checkpoint, load_checkp
                                  load_state_strict, optimizer_tensors, rng_state, save_checkpoint, set_rng_state)
 from demojepa.config import OptimConfig, RunConfig
 from demojepa.data import EpochBatchSampler
+from pipelines.locking import locked_directory
 
 
 @dataclass
@@ -189,9 +190,19 @@ def fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_dir
         progress: Callable[[dict], None] | None = None) -> FitResult:
     """Train `objective` on `dataset` until the schedule's total steps (or `max_steps`, to stop
     early and resume later). Resumes from the latest checkpoint in `run_dir` when its config equals
-    `config`; a different config is an error naming the fields (use a new directory)."""
+    `config`; a different config is an error naming the fields (use a new directory). One run per
+    directory: a second process training into `run_dir` is refused (`DirectoryBusy`)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    with locked_directory(run_dir, "run directory", enabled=_distributed()[0] == 0):
+        return _fit(objective, dataset, optim, run, run_dir, config, val_dataset=val_dataset,
+                    val_batches=val_batches, workers=workers, device=device, max_steps=max_steps,
+                    progress=progress)
+
+
+def _fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_dir: Path, config: dict, *,
+         val_dataset: Dataset | None, val_batches: int, workers: int, device: torch.device | None,
+         max_steps: int | None, progress: Callable[[dict], None] | None) -> FitResult:
     device = device or default_device()
     rank, world = _distributed()
     objective.module.to(device)
