@@ -537,22 +537,25 @@ def data_render(
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """Re-render a store's frames from the stored MuJoCo states at another resolution (no re-planning)."""
-    from pipelines.camera import CameraSpec
-    from pipelines.rerender import render_store
+    from pipelines.rerender import check_render_key, render_source, render_store
     from pipelines.store import EpisodeStore, StoreError
 
     try:
         s = EpisodeStore.open(str(store), mode="r")
-        camera = None
-        if fovy is not None:
-            camera = replace(CameraSpec.from_attrs(s.attrs["camera"]), fovy=fovy)
+        base = render_source(s)
+        camera = None if fovy is None else replace(base, fovy=fovy)
         _camera(size)  # validates the size before any work
+        if key is not None:
+            check_render_key(s, key)
     except (StoreError, ValueError) as e:
         fail(str(e))
-    with _progress("rendering") as bar:
-        job = bar.add_task("episodes", total=s.n_episodes)
-        result = render_store(str(store), size=size, camera=camera, key=key,
-                              progress=lambda ev: bar.update(job, completed=ev["episode"]))
+    try:
+        with _progress("rendering") as bar:
+            job = bar.add_task("episodes", total=s.n_episodes)
+            result = render_store(str(store), size=size, camera=camera, key=key,
+                                  progress=lambda ev: bar.update(job, completed=ev["episode"]))
+    except (StoreError, ValueError) as e:
+        fail(str(e))
     if as_json:
         return emit_json(result)
     err.print(f"rendered {result['frames']} frames into {result['key']} at {result['frames_per_s']:.1f} frames/s")

@@ -64,7 +64,26 @@ def test_rerender_from_stored_state_equals_live_frames(store_path, tmp_path):
     assert result["key"] == "rgb_48"
     np.testing.assert_array_equal(s.frames("rgb_48"), s.frames("rgb"))
     render_store(str(copy), size=64)
-    assert EpisodeStore.open(str(copy)).frames("rgb_64").shape[1:] == (64, 64, 3)
+    s = EpisodeStore.open(str(copy))
+    assert s.frames("rgb_64").shape[1:] == (64, 64, 3)
+    # each rendered key's camera is recorded beside it; the recorded frames' camera is untouched
+    assert s.attrs["rendered"]["rgb_48"]["width"] == 48 and s.attrs["rendered"]["rgb_64"]["width"] == 64
+    assert s.attrs["camera"]["width"] == 48
+    render_store(str(copy), size=64)                      # a render may replace its own key
+
+
+@pytest.mark.parametrize("key, message", [("state", "rgb_<something>"), ("rgb", "the recorded frames"),
+                                          ("action", "rgb_<something>")])
+def test_render_never_overwrites_an_array_it_did_not_write(store_path, key, message):
+    before = EpisodeStore.open(str(store_path))
+    arrays = {k: before.frames(k).copy() for k in ("rgb", "state", "action")}
+    r = subprocess.run(DJEPA + ["data", "render", str(store_path), "--size", "32", "--key", key],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+    after = EpisodeStore.open(str(store_path))
+    for k, v in arrays.items():
+        np.testing.assert_array_equal(after.frames(k), v)
+    assert after.attrs["camera"] == before.attrs["camera"]
 
 
 def test_rerun_resumes_without_duplicates(store_path):
