@@ -161,9 +161,13 @@ def data_generate(
 @data_app.command("inspect")
 def data_inspect(
     store: Path = typer.Argument(..., help="A .zarr episode store."),
+    quick: bool = typer.Option(False, "--quick", help="Decode only the last episode's chunks (the others are "
+                               "checked for presence): for very large stores."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
-    """Robot, fps, resolution, episode/frame counts, per-task counts and keys; detects damage."""
+    """Robot, fps, resolution, episode/frame counts, per-task counts and keys; detects damage: the
+    layout, every array's metadata, episode_ends, every chunk file's presence, and by default that
+    every chunk decodes (about 0.4 s per 6,000 128-px frames here; exit code 1 when damaged)."""
     from pipelines.store import EpisodeStore, StoreError
 
     try:
@@ -171,7 +175,7 @@ def data_inspect(
     except (StoreError, ValueError, FileNotFoundError) as e:
         fail(str(e))
     summary = s.summary()
-    problems = s.verify()
+    problems = s.verify(deep=not quick)
     from pipelines.pairs import is_pairs, pairs_summary
 
     if is_pairs(s):

@@ -407,7 +407,7 @@ class EpisodeStore:
             ends_arr = _open_node(meta, "episode_ends")
         except Exception as e:  # noqa: BLE001
             raise StoreError(f"{self.path} is damaged: cannot open data/, meta/ or meta/episode_ends ({e}); "
-                             "run verify for details") from e
+                             "`djepa data inspect` lists the damage") from e
         self._data: dict[str, zarr.Array] = {}
         for name in _child_names(data):
             try:
@@ -432,6 +432,8 @@ class EpisodeStore:
                                    (a.shape[0] for a in self._meta.values()))
         self._ends = ends[: self._n].copy()
         self._scenes: set[tuple[str, int, int]] | None = None
+        # read mode: per key, (frames it was listed at, row-chunk indices without a chunk file)
+        self._missing: dict[str, tuple[int, set[int]]] = {}
         if self.mode == "a":
             self._data = {k: _writable(a) for k, a in self._data.items()}
             self._meta = {k: _writable(a) for k, a in self._meta.items()}
@@ -479,15 +481,34 @@ class EpisodeStore:
     def episode(self, i: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Every data array (or only `keys`) sliced to episode `i`."""
         sl = self.episode_slice(i)
-        return {k: self._array(k)[sl] for k in (self.keys if keys is None else keys)}
+        return {k: self._read(k, sl.start, sl.stop) for k in (self.keys if keys is None else keys)}
 
     def frames(self, key: str, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """Rows `[start, stop)` of data array `key`, within the committed frames."""
+        """Rows `[start, stop)` of data array `key`, within the committed frames. A damaged store is
+        refused with the damage named (`StoreError`), never read as zeros: a chunk file that is
+        missing (read mode) or fails to decode."""
         n = self.n_frames
         stop = n if stop is None else stop
         if not 0 <= start <= stop <= n:
             raise IndexError(f"frames [{start}, {stop}) out of range: the store has {n} committed frames")
-        return self._array(key)[start:stop]
+        return self._read(key, start, stop)
+
+    def _read(self, key: str, start: int, stop: int) -> np.ndarray:
+        a = self._array(key)
+        c0 = a.chunks[0]
+        if self.mode == "r" and stop > start:   # zarr reads a missing chunk as its fill value: refuse instead
+            if self._missing.get(key, (-1,))[0] != self.n_frames:   # one listing per array (and per refresh)
+                self._missing[key] = (self.n_frames, set(_missing_row_chunks(a, self.n_frames)))
+            gone = sorted(self._missing[key][1] & set(range(start // c0, math.ceil(stop / c0))))
+            if gone:
+                raise StoreError(f"store {self.path} is damaged: data/{key} has no chunk file for rows "
+                                 f"{gone[0] * c0}..{min(stop, (gone[0] + 1) * c0) - 1} "
+                                 f"(`djepa data inspect` lists the damage)")
+        try:
+            return a[start:stop]
+        except Exception as e:  # noqa: BLE001 - a corrupt chunk (zstd, truncated file), named
+            raise StoreError(f"store {self.path} is damaged: data/{key} rows {start}..{stop - 1} fail to decode "
+                             f"({type(e).__name__}: {e}; `djepa data inspect` lists the damage)") from None
 
     def meta_table(self) -> dict[str, np.ndarray]:
         """Per-episode fields (task, variation, seed, length, success, scene_id, extras), each of
@@ -1027,20 +1048,26 @@ def _diagnose(root: zarr.Group, path: str, decode: bool, deep: bool = False,
     return problems
 
 
-def _check_chunks(a: zarr.Array, label: str, rows: int, lo: int, hi: int, decode: bool,
-                  deep: bool = False) -> list[str]:
-    """Every chunk covering rows [0, rows) exists; those covering [lo, hi) (all with `deep`) decode."""
-    c0 = a.chunks[0]
+def _missing_row_chunks(a: zarr.Array, rows: int) -> list[int]:
+    """Indices `i` of the chunks along axis 0 covering rows [0, rows) of which some chunk file is
+    not stored (one listing of the array's keys)."""
     grid = [range(math.ceil(s / c)) for s, c in zip(a.shape[1:], a.chunks[1:])]
     coords_tail = [()]
     for g in grid:
         coords_tail = [t + (j,) for t in coords_tail for j in g]
+    stored = _stored_keys(a)
+    return [i for i in range(math.ceil(rows / a.chunks[0]))
+            if any(a.metadata.encode_chunk_key((i,) + t) not in stored for t in coords_tail)]
+
+
+def _check_chunks(a: zarr.Array, label: str, rows: int, lo: int, hi: int, decode: bool,
+                  deep: bool = False) -> list[str]:
+    """Every chunk covering rows [0, rows) exists; those covering [lo, hi) (all with `deep`) decode."""
+    c0 = a.chunks[0]
     try:
-        stored = _stored_keys(a)
+        missing = _missing_row_chunks(a, rows)
     except Exception as e:  # noqa: BLE001
         return [f"{label}: cannot list its chunks ({e})"]
-    missing = [i for i in range(math.ceil(rows / c0))
-               if any(a.metadata.encode_chunk_key((i,) + t) not in stored for t in coords_tail)]
     out = []
     if missing:
         out.append(f"{label}: {len(missing)} chunk file(s) missing, covering rows from {missing[0] * c0} "

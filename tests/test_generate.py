@@ -226,5 +226,48 @@ def test_one_store_holds_tasks_of_different_state_sizes(tmp_path):
     meta = s.meta_table()
     assert s.n_episodes == 2 and not s.verify()
     assert len(set(meta["sim_state_size"])) == 2  # the two scenes have different MuJoCo state sizes
-    render_store(str(path), size=32, key="again")
-    np.testing.assert_array_equal(EpisodeStore.open(str(path)).frames("again"), s.frames("rgb"))
+    render_store(str(path), size=32, key="rgb_again")
+    np.testing.assert_array_equal(EpisodeStore.open(str(path)).frames("rgb_again"), s.frames("rgb"))
+
+
+def _damaged_copy(store_path, tmp_path, key: str, how: str):
+    """A copy of the store with the first chunk of data/`key` (episode 0, not the last one) deleted
+    or truncated to half its bytes."""
+    import shutil
+
+    broken = tmp_path / f"{key}_{how}.zarr"
+    shutil.copytree(store_path, broken)
+    victim = min((c for c in (broken / "data" / key / "c").rglob("*") if c.is_file()),
+                 key=lambda c: [int(p) for p in c.relative_to(broken / "data" / key / "c").parts])
+    if how == "deleted":
+        victim.unlink()
+    else:
+        victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    return broken
+
+
+@pytest.mark.parametrize("key, how", [("rgb", "deleted"), ("rgb", "truncated"), ("sim_state", "truncated")])
+def test_damage_anywhere_is_named_by_inspect_and_refused_by_every_reader(store_path, tmp_path, key, how):
+    """Damage outside the last episode: `inspect` names it; video, export, render and training refuse
+    the store in one line (never a traceback, never missing frames read as zeros) and write nothing."""
+    from typer.testing import CliRunner
+
+    from cli.app import app
+
+    broken = _damaged_copy(store_path, tmp_path, key, how)
+    runner = CliRunner()
+    r = runner.invoke(app, ["data", "inspect", str(broken), "--json"])
+    assert r.exit_code == 1 and any(f"data/{key}" in p for p in json.loads(r.stdout)["problems"])
+    out = tmp_path / "out"
+    out.mkdir()
+    readers = [["data", "render", str(broken), "--size", "32"]]    # render reads sim_state, the rest rgb
+    if key == "rgb":
+        readers = [["data", "video", str(broken), "-e", "0", "-o", str(out / "video")],
+                    ["data", "export", str(broken), str(out / "x.hdf5"), "-f", "robomimic"],
+                    ["train", "encoder", "--store", str(broken), "--out", str(out / "enc"), "--max-steps", "1"]]
+    for args in readers:
+        r = runner.invoke(app, args)
+        assert r.exit_code == 2 and isinstance(r.exception, SystemExit), (args, r.output)
+        assert "damaged" in r.output and f"data/{key}" in r.output, (args, r.output)
+        assert not [f for f in out.rglob("*") if f.is_file()], (args, sorted(out.rglob("*")))
+    assert "rgb_32" not in EpisodeStore.open(str(broken)).keys

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -150,3 +153,27 @@ def write_episodes(out: str, attrs: dict, episodes, overwrite: bool, summary: Im
     finally:
         store.close()
         summary.wall_s = time.perf_counter() - t0
+
+
+@contextmanager
+def written_beside(out: str) -> Iterator[str]:
+    """The path `out.partial` to write an export into: on success it replaces `out` (a file or a
+    folder), on any error (a damaged store, a full disk, Ctrl-C) it is deleted, so nothing
+    half-written is ever left at either path."""
+    tmp = f"{out}.partial"
+
+    def discard():
+        if os.path.isdir(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif os.path.exists(tmp):
+            os.remove(tmp)
+
+    discard()
+    try:
+        yield tmp
+    except BaseException:
+        discard()
+        raise
+    if os.path.isdir(out):
+        shutil.rmtree(out)
+    os.replace(tmp, out)

@@ -32,7 +32,7 @@ from fractions import Fraction
 import numpy as np
 
 from pipelines.interop.common import (ImportFormatError, ImportSummary, check_robot_name, validate_episode, with_actions,
-                                      write_episodes)
+                                      write_episodes, written_beside)
 from pipelines.store import EpisodeStore
 
 CODEBASE_VERSION = "v3.0"
@@ -168,100 +168,96 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
         raise ValueError(f"{out} exists; pass --overwrite to replace it")
     a, meta, keys = store.attrs, store.meta_table(), store.keys
     fps = int(round(float(a["fps"])))
-    tmp = f"{out}.partial"
-    shutil.rmtree(tmp, ignore_errors=True)
-    os.makedirs(os.path.join(tmp, "meta"))
-    vkey = f"observation.images.{camera_name}"
-    has_video, has_sa = image_key in keys, "state" in keys and "action" in keys
-    features = {}
-    if has_video:
-        h, w = store.frames(image_key, 0, 1).shape[1:3]
-        features[vkey] = {"dtype": "video", "shape": [int(h), int(w), 3], "names": ["height", "width", "channels"],
-                          "info": {"video.height": int(h), "video.width": int(w), "video.codec": "h264",
-                                   "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": fps,
-                                   "video.channels": 3, "has_audio": False}}
-    if has_sa:
-        features["observation.state"] = {"dtype": "float32", "shape": [7], "names": STATE_NAMES}
-        features["action"] = {"dtype": "float32", "shape": [7], "names": ACTION_NAMES}
-    features.update(DEFAULT_FEATURES)
-    vector_cols = [k for k in ("observation.state", "action") if k in features]
+    with written_beside(out) as tmp:   # out.partial, moved into place on success, deleted on an error
+        os.makedirs(os.path.join(tmp, "meta"))
+        vkey = f"observation.images.{camera_name}"
+        has_video, has_sa = image_key in keys, "state" in keys and "action" in keys
+        features = {}
+        if has_video:
+            h, w = store.frames(image_key, 0, 1).shape[1:3]
+            features[vkey] = {"dtype": "video", "shape": [int(h), int(w), 3], "names": ["height", "width", "channels"],
+                              "info": {"video.height": int(h), "video.width": int(w), "video.codec": "h264",
+                                       "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": fps,
+                                       "video.channels": 3, "has_audio": False}}
+        if has_sa:
+            features["observation.state"] = {"dtype": "float32", "shape": [7], "names": STATE_NAMES}
+            features["action"] = {"dtype": "float32", "shape": [7], "names": ACTION_NAMES}
+        features.update(DEFAULT_FEATURES)
+        vector_cols = [k for k in ("observation.state", "action") if k in features]
 
-    tasks = sorted(set(meta["task"].tolist()))
-    task_index = {t: i for i, t in enumerate(tasks)}
-    video = _VideoWriter(tmp, vkey, fps, int(features[vkey]["shape"][1]), int(features[vkey]["shape"][0])) \
-        if has_video else None
-    schema = pa.schema([(c, pa.list_(pa.float32(), 7)) for c in vector_cols] +
-                       [("timestamp", pa.float32()), ("frame_index", pa.int64()), ("episode_index", pa.int64()),
-                        ("index", pa.int64()), ("task_index", pa.int64())])
-    data_chunk, data_file, writer, written_mb = 0, 0, None, 0.0
-    episodes, ep_stats = [], []
-    index = 0
-    try:
-        for e in range(store.n_episodes):
-            ep = store.episode(e)
-            n = int(meta["length"][e])
-            ti = task_index[str(meta["task"][e])]
-            cols = {"timestamp": (np.arange(n) / fps).astype(np.float32), "frame_index": np.arange(n),
-                    "episode_index": np.full(n, e), "index": np.arange(index, index + n), "task_index": np.full(n, ti)}
-            if has_sa:
-                cols["observation.state"], cols["action"] = ep["state"], ep["action"]
-            arrays = [pa.FixedSizeListArray.from_arrays(pa.array(cols[c].astype(np.float32).reshape(-1)), 7)
-                      for c in vector_cols]
-            arrays += [pa.array(cols[c], type=schema.field(c).type) for c in
-                       ("timestamp", "frame_index", "episode_index", "index", "task_index")]
-            table = pa.Table.from_arrays(arrays, schema=schema)
-            est_mb = table.nbytes / 1e6
-            if writer is not None and written_mb + est_mb >= DATA_FILES_MB:
+        tasks = sorted(set(meta["task"].tolist()))
+        task_index = {t: i for i, t in enumerate(tasks)}
+        video = _VideoWriter(tmp, vkey, fps, int(features[vkey]["shape"][1]), int(features[vkey]["shape"][0])) \
+            if has_video else None
+        schema = pa.schema([(c, pa.list_(pa.float32(), 7)) for c in vector_cols] +
+                           [("timestamp", pa.float32()), ("frame_index", pa.int64()), ("episode_index", pa.int64()),
+                            ("index", pa.int64()), ("task_index", pa.int64())])
+        data_chunk, data_file, writer, written_mb = 0, 0, None, 0.0
+        episodes, ep_stats = [], []
+        index = 0
+        try:
+            for e in range(store.n_episodes):
+                ep = store.episode(e)
+                n = int(meta["length"][e])
+                ti = task_index[str(meta["task"][e])]
+                cols = {"timestamp": (np.arange(n) / fps).astype(np.float32), "frame_index": np.arange(n),
+                        "episode_index": np.full(n, e), "index": np.arange(index, index + n), "task_index": np.full(n, ti)}
+                if has_sa:
+                    cols["observation.state"], cols["action"] = ep["state"], ep["action"]
+                arrays = [pa.FixedSizeListArray.from_arrays(pa.array(cols[c].astype(np.float32).reshape(-1)), 7)
+                          for c in vector_cols]
+                arrays += [pa.array(cols[c], type=schema.field(c).type) for c in
+                           ("timestamp", "frame_index", "episode_index", "index", "task_index")]
+                table = pa.Table.from_arrays(arrays, schema=schema)
+                est_mb = table.nbytes / 1e6
+                if writer is not None and written_mb + est_mb >= DATA_FILES_MB:
+                    writer.close()
+                    writer, written_mb = None, 0.0
+                    data_chunk, data_file = _next_index(data_chunk, data_file)
+                if writer is None:
+                    path = os.path.join(tmp, DATA_PATH.format(chunk_index=data_chunk, file_index=data_file))
+                    os.makedirs(os.path.dirname(path), exist_ok=True)
+                    writer = pq.ParquetWriter(path, schema, compression="snappy", use_dictionary=True)
+                writer.write_table(table)
+                written_mb += est_mb
+                stats = {k: _stats(cols[k]) for k in cols}
+                row = {"episode_index": e, "tasks": [str(meta["task"][e])], "length": n,
+                       "data/chunk_index": data_chunk, "data/file_index": data_file,
+                       "dataset_from_index": index, "dataset_to_index": index + n}
+                if video is not None:
+                    c, f_, t_from, t_to = video.add_episode(ep[image_key])
+                    row.update({f"videos/{vkey}/chunk_index": c, f"videos/{vkey}/file_index": f_,
+                                f"videos/{vkey}/from_timestamp": t_from, f"videos/{vkey}/to_timestamp": t_to})
+                    stats[vkey] = _image_stats(ep[image_key])
+                row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+                for feat, st in stats.items():
+                    for sk, sv in st.items():
+                        row[f"stats/{feat}/{sk}"] = sv
+                episodes.append(row)
+                ep_stats.append(stats)
+                index += n
+                if progress:
+                    progress({"episodes": e + 1, "frames": index})
+        finally:
+            if writer is not None:
                 writer.close()
-                writer, written_mb = None, 0.0
-                data_chunk, data_file = _next_index(data_chunk, data_file)
-            if writer is None:
-                path = os.path.join(tmp, DATA_PATH.format(chunk_index=data_chunk, file_index=data_file))
-                os.makedirs(os.path.dirname(path), exist_ok=True)
-                writer = pq.ParquetWriter(path, schema, compression="snappy", use_dictionary=True)
-            writer.write_table(table)
-            written_mb += est_mb
-            stats = {k: _stats(cols[k]) for k in cols}
-            row = {"episode_index": e, "tasks": [str(meta["task"][e])], "length": n,
-                   "data/chunk_index": data_chunk, "data/file_index": data_file,
-                   "dataset_from_index": index, "dataset_to_index": index + n}
             if video is not None:
-                c, f_, t_from, t_to = video.add_episode(ep[image_key])
-                row.update({f"videos/{vkey}/chunk_index": c, f"videos/{vkey}/file_index": f_,
-                            f"videos/{vkey}/from_timestamp": t_from, f"videos/{vkey}/to_timestamp": t_to})
-                stats[vkey] = _image_stats(ep[image_key])
-            row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
-            for feat, st in stats.items():
-                for sk, sv in st.items():
-                    row[f"stats/{feat}/{sk}"] = sv
-            episodes.append(row)
-            ep_stats.append(stats)
-            index += n
-            if progress:
-                progress({"episodes": e + 1, "frames": index})
-    finally:
-        if writer is not None:
-            writer.close()
-        if video is not None:
-            video.close()
+                video.close()
 
-    ep_path = os.path.join(tmp, EPISODES_PATH.format(chunk_index=0, file_index=0))
-    os.makedirs(os.path.dirname(ep_path), exist_ok=True)
-    pa.Table.from_pylist(episodes).to_pandas().to_parquet(ep_path, index=False)
-    pd.DataFrame({"task_index": np.arange(len(tasks), dtype=np.int64)},
-                 index=pd.Index(tasks, name="task")).to_parquet(os.path.join(tmp, "meta", "tasks.parquet"))
-    stats = {k: _combine([s[k] for s in ep_stats]) for k in ep_stats[0]}
-    info = {"codebase_version": CODEBASE_VERSION, "robot_type": a.get("robot"), "total_episodes": store.n_episodes,
-            "total_frames": index, "total_tasks": len(tasks), "chunks_size": CHUNKS_SIZE,
-            "data_files_size_in_mb": DATA_FILES_MB, "video_files_size_in_mb": VIDEO_FILES_MB, "fps": fps,
-            "splits": {"train": f"0:{store.n_episodes}"}, "data_path": DATA_PATH,
-            "video_path": VIDEO_PATH if has_video else None, "features": features}
-    for name, obj in (("info.json", info), ("stats.json", stats)):
-        with open(os.path.join(tmp, "meta", name), "w") as f:
-            json.dump(obj, f, indent=4, ensure_ascii=False)
-    if os.path.exists(out):
-        shutil.rmtree(out)
-    os.replace(tmp, out)
+        ep_path = os.path.join(tmp, EPISODES_PATH.format(chunk_index=0, file_index=0))
+        os.makedirs(os.path.dirname(ep_path), exist_ok=True)
+        pa.Table.from_pylist(episodes).to_pandas().to_parquet(ep_path, index=False)
+        pd.DataFrame({"task_index": np.arange(len(tasks), dtype=np.int64)},
+                     index=pd.Index(tasks, name="task")).to_parquet(os.path.join(tmp, "meta", "tasks.parquet"))
+        stats = {k: _combine([s[k] for s in ep_stats]) for k in ep_stats[0]}
+        info = {"codebase_version": CODEBASE_VERSION, "robot_type": a.get("robot"), "total_episodes": store.n_episodes,
+                "total_frames": index, "total_tasks": len(tasks), "chunks_size": CHUNKS_SIZE,
+                "data_files_size_in_mb": DATA_FILES_MB, "video_files_size_in_mb": VIDEO_FILES_MB, "fps": fps,
+                "splits": {"train": f"0:{store.n_episodes}"}, "data_path": DATA_PATH,
+                "video_path": VIDEO_PATH if has_video else None, "features": features}
+        for name, obj in (("info.json", info), ("stats.json", stats)):
+            with open(os.path.join(tmp, "meta", name), "w") as f:
+                json.dump(obj, f, indent=4, ensure_ascii=False)
     wall = time.perf_counter() - t0
     return {"out": out, "format": "lerobot", "episodes": store.n_episodes, "frames": index, "wall_s": wall,
             "frames_per_s": index / max(wall, 1e-9), "features": sorted(features)}

@@ -31,7 +31,7 @@ import numpy as np
 
 from pipelines.interop.common import (ImportFormatError, ImportSummary, check_images, check_robot_name,
                                       open_hdf5, read, resample_indices, resize_frames, state_from_pose,
-                                      validate_episode, with_actions, write_episodes)
+                                      validate_episode, with_actions, write_episodes, written_beside)
 from pipelines.store import EpisodeStore
 
 EXPORT_MARK = "djepa_store_attrs"  # data attr written by `export_robomimic`
@@ -192,57 +192,54 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
     env_args = {"env_name": str(meta["task"][0]), "env_version": a.get("package_versions", {}).get("robosuite", ""),
                 "type": 1, "env_kwargs": {"robots": [a.get("robot")], "control_freq": a.get("fps"),
                                            "camera_names": [camera_name]}}
-    tmp = f"{out}.partial"
-    frames = 0
-    with h5py.File(tmp, "w") as f:
-        data = f.create_group("data")
-        names = []
-        for i in range(store.n_episodes):
-            ep = store.episode(i)
-            name = f"demo_{i}"
-            names.append(name)
-            g = data.create_group(name)
-            n = len(next(iter(ep.values())))
-            g.attrs["num_samples"] = n
-            for k in ("task", "variation", "seed", "scene_id"):
-                g.attrs[f"djepa_{k}"] = meta[k][i].item() if hasattr(meta[k][i], "item") else meta[k][i]
-            obs = g.create_group("obs")
-            if image_key in keys:
-                obs.create_dataset(f"{camera_name}_image", data=ep[image_key], compression="gzip", compression_opts=1)
-            if "eef_pose" in ep:  # robosuite's names, for other tools
-                obs["robot0_eef_pos"] = ep["eef_pose"][:, :3].astype(np.float64)
-                q = ep["eef_pose"][:, 3:].astype(np.float64)
-                obs["robot0_eef_quat"] = np.concatenate([q[:, 1:], q[:, :1]], axis=1)  # xyzw, robosuite order
-            if "joint_pos" in ep:
-                obs["robot0_joint_pos"] = ep["joint_pos"]
-            for k, v in ep.items():  # every other key as obs/djepa_<key>, so import gives it back exactly
-                if k not in (image_key, "action", "sim_state"):
-                    obs[f"djepa_{k}"] = v
-            if "action" in ep:
-                g["actions"] = ep["action"].astype(np.float64)
-            if "sim_state" in ep:
-                g["states"] = ep["sim_state"]
-            g["rewards"] = np.zeros(n)
-            dones = np.zeros(n, dtype=np.int64)
-            dones[-1] = 1
-            g["dones"] = dones
-            frames += n
-            if progress:
-                progress({"episodes": i + 1, "frames": frames})
-        data.attrs["total"] = frames
-        data.attrs["env_args"] = json.dumps(env_args, indent=4)
-        data.attrs[EXPORT_MARK] = json.dumps({"robot": a.get("robot"), "fps": a.get("fps"), "camera": a.get("camera", {}),
-                                              "task": str(meta["task"][0]), "conventions": a.get("conventions", {})})
-        order = np.random.default_rng(0).permutation(len(names))
-        n_val = int(round(val_ratio * len(names))) if len(names) > 1 else 0
-        valid = sorted((names[j] for j in order[:n_val]), key=lambda s: int(s[5:]))
-        train = [n for n in names if n not in valid]
-        mask = f.create_group("mask")
-        mask["train"] = np.array(train, dtype="S")
-        mask["valid"] = np.array(valid, dtype="S")
-    import os
-
-    os.replace(tmp, out)
+    with written_beside(out) as tmp:   # out.partial, moved into place on success, deleted on an error
+        frames = 0
+        with h5py.File(tmp, "w") as f:
+            data = f.create_group("data")
+            names = []
+            for i in range(store.n_episodes):
+                ep = store.episode(i)
+                name = f"demo_{i}"
+                names.append(name)
+                g = data.create_group(name)
+                n = len(next(iter(ep.values())))
+                g.attrs["num_samples"] = n
+                for k in ("task", "variation", "seed", "scene_id"):
+                    g.attrs[f"djepa_{k}"] = meta[k][i].item() if hasattr(meta[k][i], "item") else meta[k][i]
+                obs = g.create_group("obs")
+                if image_key in keys:
+                    obs.create_dataset(f"{camera_name}_image", data=ep[image_key], compression="gzip", compression_opts=1)
+                if "eef_pose" in ep:  # robosuite's names, for other tools
+                    obs["robot0_eef_pos"] = ep["eef_pose"][:, :3].astype(np.float64)
+                    q = ep["eef_pose"][:, 3:].astype(np.float64)
+                    obs["robot0_eef_quat"] = np.concatenate([q[:, 1:], q[:, :1]], axis=1)  # xyzw, robosuite order
+                if "joint_pos" in ep:
+                    obs["robot0_joint_pos"] = ep["joint_pos"]
+                for k, v in ep.items():  # every other key as obs/djepa_<key>, so import gives it back exactly
+                    if k not in (image_key, "action", "sim_state"):
+                        obs[f"djepa_{k}"] = v
+                if "action" in ep:
+                    g["actions"] = ep["action"].astype(np.float64)
+                if "sim_state" in ep:
+                    g["states"] = ep["sim_state"]
+                g["rewards"] = np.zeros(n)
+                dones = np.zeros(n, dtype=np.int64)
+                dones[-1] = 1
+                g["dones"] = dones
+                frames += n
+                if progress:
+                    progress({"episodes": i + 1, "frames": frames})
+            data.attrs["total"] = frames
+            data.attrs["env_args"] = json.dumps(env_args, indent=4)
+            data.attrs[EXPORT_MARK] = json.dumps({"robot": a.get("robot"), "fps": a.get("fps"), "camera": a.get("camera", {}),
+                                                  "task": str(meta["task"][0]), "conventions": a.get("conventions", {})})
+            order = np.random.default_rng(0).permutation(len(names))
+            n_val = int(round(val_ratio * len(names))) if len(names) > 1 else 0
+            valid = sorted((names[j] for j in order[:n_val]), key=lambda s: int(s[5:]))
+            train = [n for n in names if n not in valid]
+            mask = f.create_group("mask")
+            mask["train"] = np.array(train, dtype="S")
+            mask["valid"] = np.array(valid, dtype="S")
     wall = time.perf_counter() - t0
     return {"out": out, "format": "robomimic", "episodes": store.n_episodes, "frames": frames, "wall_s": wall,
             "frames_per_s": frames / max(wall, 1e-9), "train": len(train), "valid": len(valid)}
