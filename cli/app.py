@@ -28,8 +28,9 @@ app = typer.Typer(
 data_app = typer.Typer(help="Make, inspect, render and view datasets (Zarr episode stores).", no_args_is_help=True)
 train_app = typer.Typer(help="Train the Demo-JEPA models: the JEPA encoder, the stage-0 world model, the "
                              "stage-1 Dreamer Predictor and stage-2 action co-training.", no_args_is_help=True)
-eval_app = typer.Typer(help="Evaluate trained models: the world model and the Dreamer Predictor "
-                            "(closed-loop imitation is not built yet).", no_args_is_help=True)
+eval_app = typer.Typer(help="Evaluate trained models: the world model and the Dreamer Predictor held out, "
+                            "and closed-loop one-shot imitation in the simulator (`eval imitate`).",
+                       no_args_is_help=True)
 app.add_typer(data_app, name="data")
 app.add_typer(train_app, name="train")
 app.add_typer(eval_app, name="eval")
@@ -44,7 +45,32 @@ def fail(message: str) -> None:
 
 
 def emit_json(obj) -> None:
-    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+    """Strict JSON on stdout: NaN / infinity (a loss never computed, a rate of nothing) become null."""
+    sys.stdout.write(json.dumps(_finite(json.loads(json.dumps(obj, default=_json_default))), indent=2,
+                                allow_nan=False) + "\n")
+
+
+def _finite(x):
+    if isinstance(x, float):
+        return x if x == x and abs(x) != float("inf") else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _check_ray(address: Optional[str]) -> None:
+    """An unreachable Ray address fails in seconds with its name (ray.init would retry for minutes)."""
+    if address in (None, "local", "auto"):
+        return
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        socket.create_connection((host or "localhost", int(port or 6379)), timeout=3).close()
+    except (OSError, ValueError) as e:
+        fail(f"cannot reach the Ray cluster at {address!r} ({e}); start it (`ray start --head`) or use --ray local")
 
 
 def _json_default(o):
@@ -102,15 +128,15 @@ def data_generate(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML of generation settings (see configs/data/); options given here override it."),
     robot: Optional[str] = typer.Option(None, help="Arm that performs the demonstrations (see `djepa robots`). Default: panda."),
     task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Task name; repeat for several (see `djepa tasks`). Default: pick_and_lift."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", "-n", help="Successful demos per task (0: play only). Default: 4."),
-    play: Optional[int] = typer.Option(None, "--play", help="Task-agnostic play episodes per task (noisy replays, reaches, pushes, grasp attempts), in addition to the demos; play scenes use their own seed range. Default: 0."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", "-n", min=0, help="Successful demos per task (0: play only). Default: 4."),
+    play: Optional[int] = typer.Option(None, "--play", min=0, help="Task-agnostic play episodes per task (noisy replays, reaches, pushes, grasp attempts), in addition to the demos; play scenes use their own seed range. Default: 0."),
     variation: Optional[list[int]] = typer.Option(None, "--variation", help="Restrict to these variation ids (default: cycle through all)."),
-    seed: Optional[int] = typer.Option(None, help="First scene seed; scenes use seed, seed+1, ... Default: 0."),
-    fps: Optional[int] = typer.Option(None, help="Recorded frames per second; must divide the 20 Hz control rate. Default: 5."),
-    size: Optional[int] = typer.Option(None, help="Image width and height in pixels. Default: 128."),
+    seed: Optional[int] = typer.Option(None, min=0, help="First scene seed; scenes use seed, seed+1, ... Default: 0."),
+    fps: Optional[int] = typer.Option(None, min=1, help="Recorded frames per second; must divide the 20 Hz control rate. Default: 5."),
+    size: Optional[int] = typer.Option(None, min=16, max=2048, help="Image width and height in pixels. Default: 128."),
     camera_jitter: Optional[float] = typer.Option(None, help="Per-episode camera pose jitter (1.0 = about 3 cm / 3 deg). Default: 0."),
     timing_random: Optional[bool] = typer.Option(None, "--timing-random/--no-timing-random", help="Randomise speed and insert pauses (independent demos). Default: off."),
-    workers: int = typer.Option(1, "--workers", "-w", help="Local worker processes."),
+    workers: int = typer.Option(1, "--workers", "-w", min=1, max=256, help="Local worker processes."),
     ray: Optional[str] = typer.Option(None, "--ray", help="Run on a Ray cluster at ADDRESS ('local' starts one here)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a store written with a different config."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -132,6 +158,7 @@ def data_generate(
         check_store(cfg, str(out_path))
     except (ValueError, OSError) as e:
         fail(str(e))
+    _check_ray(ray)
     from pipelines.store import StoreError
 
     with _progress("generating") as bar:
@@ -211,10 +238,10 @@ def data_retarget(
     pairs_path: Path = typer.Option(..., "--pairs", help="Pairs store to write (exact frame map, method 'retarget')."),
     tgt: Optional[str] = typer.Option(None, "--tgt", help="Target arm; must be the store's robot. Default: the store's."),
     task: Optional[list[str]] = typer.Option(None, "--task", "-t", help="Only these tasks (repeat). Default: all."),
-    max_track_error: float = typer.Option(20.0, "--max-track-error", help="Exclude replays whose TCP error exceeds this (mm) on a frame where the hand pushes on nothing."),
-    lead: int = typer.Option(1, help="Control ticks the joint command runs ahead of the pose (servo lag)."),
+    max_track_error: float = typer.Option(20.0, "--max-track-error", min=0.0, help="Exclude replays whose TCP error exceeds this (mm) on a frame where the hand pushes on nothing."),
+    lead: int = typer.Option(1, min=0, help="Control ticks the joint command runs ahead of the pose (servo lag)."),
     base_search: bool = typer.Option(True, "--base-search/--no-base-search", help="Try nearby base offsets when a pose is out of reach."),
-    workers: int = typer.Option(1, "--workers", "-w", help="Local worker processes."),
+    workers: int = typer.Option(1, "--workers", "-w", min=1, max=256, help="Local worker processes."),
     ray: Optional[str] = typer.Option(None, "--ray", help="Run on a Ray cluster at ADDRESS ('local' starts one here)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace output stores written with different settings."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -234,6 +261,7 @@ def data_retarget(
         _check_writable(pairs_path)
     except (ValueError, OSError) as e:
         fail(str(e))
+    _check_ray(ray)
     with _progress("retargeting") as bar:
         job = bar.add_task("episodes", total=None)
 
@@ -245,7 +273,7 @@ def data_retarget(
         try:
             summary = retarget(cfg, str(store), str(out_path), str(pairs_path), workers=workers, ray_address=ray,
                                overwrite=overwrite, progress=on_event)
-        except (RetargetError, StoreError) as e:
+        except (RetargetError, StoreError, ValueError) as e:   # ValueError: workers.PoolError (Ray)
             fail(str(e))
     result = summary.to_dict()
     if as_json:
@@ -266,7 +294,7 @@ def data_retarget(
 @data_app.command("video")
 def data_video(
     store: Optional[Path] = typer.Argument(None, help="A .zarr episode store (or use --pairs)."),
-    episode: int = typer.Option(0, "--episode", "-e", help="Episode index (pair index with --pairs)."),
+    episode: int = typer.Option(0, "--episode", "-e", min=0, help="Episode index (pair index with --pairs)."),
     pairs: Optional[Path] = typer.Option(None, "--pairs", help="A pairs store: write source | target side by side."),
     out_dir: Path = typer.Option(Path("."), "--out", "-o", help="Directory for the mp4 and the PNG."),
     key: str = typer.Option("rgb", help="Image key (e.g. rgb_256 after `djepa data render`)."),
@@ -309,7 +337,7 @@ def data_import(
     robot: Optional[str] = typer.Option(None, help="Robot that recorded the data (a name; need not be one of `djepa robots`). Default: from the file (robomimic env_kwargs.robots, LeRobot robot_type), else 'imported'; ALOHA: 'aloha'."),
     task: Optional[str] = typer.Option(None, help="Task name for the episodes. Default: from the file (robomimic env_name), else 'imported'."),
     camera: Optional[str] = typer.Option(None, help="Camera key (robomimic obs key such as agentview_image, ALOHA camera, LeRobot video feature). Default: the first."),
-    size: Optional[int] = typer.Option(None, help="Resize images to SIZE x SIZE pixels. Default: keep."),
+    size: Optional[int] = typer.Option(None, min=16, max=2048, help="Resize images to SIZE x SIZE pixels. Default: keep."),
     fps: Optional[float] = typer.Option(None, help="Resample to this frame rate. Default: keep the file's."),
     fps_in: Optional[float] = typer.Option(None, "--fps-in", help="The file's frame rate, if it does not say (robomimic: env_kwargs.control_freq or 20; ALOHA: 50)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing store."),
@@ -437,12 +465,12 @@ def _aligner_config(size, dim, temperature, mixture, window, per_task=True, over
 
 # Options shared by `data align` and `data align-eval` (defaults = alignment.model.AlignerConfig's).
 _ALIGN_MODEL = typer.Option(None, "--model", help="Use this trained aligner instead of training one.")
-_ALIGN_STEPS = typer.Option(1000, help="Training steps.")
-_ALIGN_SIZE = typer.Option(64, help="Frames are resized to SIZE x SIZE for the aligner.")
-_ALIGN_DIM = typer.Option(32, help="Embedding dimension.")
-_ALIGN_TEMPERATURE = typer.Option(0.1, help="Soft nearest-neighbour temperature.")
-_ALIGN_MIXTURE = typer.Option(2, help="GTCC mixture components of the matching distribution (1 = TCC).")
-_ALIGN_WINDOW = typer.Option(5, help="Frames of context of the learned drop (odd).")
+_ALIGN_STEPS = typer.Option(1000, min=1, help="Training steps.")
+_ALIGN_SIZE = typer.Option(64, min=16, max=512, help="Frames are resized to SIZE x SIZE for the aligner.")
+_ALIGN_DIM = typer.Option(32, min=1, help="Embedding dimension.")
+_ALIGN_TEMPERATURE = typer.Option(0.1, min=1e-6, help="Soft nearest-neighbour temperature.")
+_ALIGN_MIXTURE = typer.Option(2, min=1, help="GTCC mixture components of the matching distribution (1 = TCC).")
+_ALIGN_WINDOW = typer.Option(5, min=1, help="Frames of context of the learned drop (odd).")
 _ALIGN_PER_TASK = typer.Option(True, "--per-task/--shared", help="One aligner per task, or one shared by all tasks.")
 _ALIGN_SET = typer.Option([], "--set", help="Any other aligner setting (alignment.model.AlignerConfig), e.g. "
                           "--set state_weight=0 --set progress_cost=3 (repeatable).")
@@ -489,11 +517,11 @@ def data_align_eval(
     pairs: Path = typer.Option(..., "--pairs", help="Retargeted pairs store (exact maps = ground truth)."),
     model: Optional[Path] = _ALIGN_MODEL,
     steps: int = _ALIGN_STEPS,
-    warps: int = typer.Option(1, help="Random time warps (with pauses) per pair."),
+    warps: int = typer.Option(1, min=1, help="Random time warps (with pauses) per pair."),
     size: int = _ALIGN_SIZE, dim: int = _ALIGN_DIM,
     temperature: float = _ALIGN_TEMPERATURE, mixture: int = _ALIGN_MIXTURE, window: int = _ALIGN_WINDOW,
     per_task: bool = _ALIGN_PER_TASK, overrides: list[str] = _ALIGN_SET,
-    holdout: float = typer.Option(0.0, help="Fraction of each task's pairs held out of training and scored "
+    holdout: float = typer.Option(0.0, min=0.0, max=0.9, help="Fraction of each task's pairs held out of training and scored "
                                   "(0: train on every episode it aligns, as `data align` does)."),
     save_model: Optional[Path] = typer.Option(None, "--save-model", help="Save the trained aligner here (.pt); "
                                               "re-score it with --model and --set context=... / step_penalty=..."),
@@ -535,7 +563,7 @@ def data_align_eval(
 @data_app.command("render")
 def data_render(
     store: Path = typer.Argument(..., help="A .zarr episode store."),
-    size: int = typer.Option(256, help="New image width and height (px)."),
+    size: int = typer.Option(256, min=16, max=2048, help="New image width and height (px)."),
     fovy: Optional[float] = typer.Option(None, help="New vertical field of view (deg); default: the store's."),
     key: Optional[str] = typer.Option(None, help="Destination key (default rgb_<size>)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
@@ -577,6 +605,28 @@ def _model_config(config: str, overrides: list[str]):
         return load_config(config, pairs)
     except ConfigError as e:
         fail(str(e))
+
+
+def _check_encoder_sets(encoder: Path, overrides: list[str]) -> None:
+    """`--set encoder.<field>=v` cannot change a trained encoder: a value other than the --encoder run's
+    own is an error (it was silently ignored, and the run's metadata recorded it)."""
+    import yaml
+
+    from demojepa.checkpoint import CheckpointError, resolve_model
+    from demojepa.encoder_io import VJEPA2_SUFFIXES
+
+    sets = {k.split(".", 1)[1]: yaml.safe_load(v) for k, v in _parse_sets(overrides, "section.field=value").items()
+            if k.startswith("encoder.")}
+    if not sets or encoder.suffix in VJEPA2_SUFFIXES:    # V-JEPA 2 weights take img_size / heads from the config
+        return
+    try:
+        found = json.loads(resolve_model(encoder, "encoder").with_suffix(".json").read_text())["encoder"]
+    except (CheckpointError, OSError, KeyError, ValueError):
+        return                                           # the training call reports a missing / broken encoder
+    diffs = [f"{k}={v!r} (the encoder has {found.get(k)!r})" for k, v in sets.items() if found.get(k) != v]
+    if diffs:
+        fail(f"--set {', '.join(diffs)}: the architecture comes from --encoder {encoder}; drop the --set or "
+             f"train another encoder")
 
 
 def _rank() -> int:
@@ -634,7 +684,7 @@ def train_encoder_cmd(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
     config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
     overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
-    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop after this many steps (resume later)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """Self-supervised V-JEPA pretraining of the encoder E: masked spatio-temporal blocks, a predictor
@@ -657,7 +707,7 @@ def train_stage0_cmd(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
     config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
     overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
-    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop after this many steps (resume later)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """Stage 0: the action-conditioned world model F_wm (V-JEPA 2-AC) on the frozen encoder's latents;
@@ -666,6 +716,8 @@ def train_stage0_cmd(
     from demojepa.train.stage0 import train_stage0
 
     cfg = _model_config(config, overrides)
+    if encoder is not None:
+        _check_encoder_sets(encoder, overrides)
 
     def run(bar):
         enc = encoder
@@ -691,7 +743,7 @@ def train_stage1_cmd(
     fusion: Optional[str] = typer.Option(None, help="conv3d (the paper) or meanpool (the w/o-Conv3D ablation). "
                                          "Default: the config's dreamer.fusion."),
     overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
-    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop after this many steps (resume later)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """Stage 1: the Dreamer Predictor on paired videos (frozen encoder): cross-attention for
@@ -702,6 +754,7 @@ def train_stage1_cmd(
     if fusion is not None:
         overrides = [*overrides, f"dreamer.fusion={fusion}"]
     cfg = _model_config(config, overrides)
+    _check_encoder_sets(encoder, overrides)
 
     def run(bar):
         job = bar.add_task("encode frames", total=None)
@@ -721,7 +774,7 @@ def train_stage2_cmd(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
     config: str = typer.Option("tiny", "--config", "-c", help=_CONFIG_HELP),
     overrides: list[str] = typer.Option([], "--set", help=_SET_HELP),
-    max_steps: Optional[int] = typer.Option(None, help="Stop after this many steps (resume later)."),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop after this many steps (resume later)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """Stage 2: action co-training. P frozen; F_wm fine-tuned so its rollout with the recorded target
@@ -773,10 +826,10 @@ def eval_world_model_cmd(
     checkpoint: Path = typer.Option(..., "--checkpoint", help="A `djepa train stage0` run directory."),
     store: Path = typer.Option(..., "--store", help="Store to evaluate on: the training store (its held-out "
                                "validation episodes are used) or another store of the same arm (all episodes)."),
-    steps: int = typer.Option(3, help="Rollout horizon k (1..k-step errors)."),
-    windows: int = typer.Option(256, help="Held-out windows to evaluate (a seeded sample)."),
-    random_actions: int = typer.Option(16, help="Wrong actions per transition in the action-sensitivity check."),
-    plan_windows: int = typer.Option(32, help="Windows on which CEM plans toward the recorded frame H ahead (0: skip)."),
+    steps: int = typer.Option(3, min=1, help="Rollout horizon k (1..k-step errors)."),
+    windows: int = typer.Option(256, min=1, help="Held-out windows to evaluate (a seeded sample)."),
+    random_actions: int = typer.Option(16, min=1, help="Wrong actions per transition in the action-sensitivity check."),
+    plan_windows: int = typer.Option(32, min=0, help="Windows on which CEM plans toward the recorded frame H ahead (0: skip)."),
     config: str = typer.Option("tiny", help="Preset or YAML whose `plan` section CEM uses."),
     overrides: list[str] = typer.Option([], "--set", help="Override a field: --set plan.samples=200."),
     seed: int = typer.Option(0),
@@ -835,14 +888,14 @@ def eval_imitate_cmd(
     method: list[str] = typer.Option(["demojepa", "naive", "oracle"], "--method", "-m",
                                      help="Goal source(s): demojepa, demojepa-meanpool, naive, oracle, random."),
     suite: str = typer.Option("all", help="grounding | bridging | zeroshot | all (by the predictor's task split)."),
-    episodes: int = typer.Option(10, "--episodes", "-n", help="Held-out scenes per task (at most; 10 tell a "
+    episodes: int = typer.Option(10, "--episodes", "-n", min=1, help="Held-out scenes per task (at most; 10 tell a "
                                  "rate of 0.3 from 0.6 at 95 %: the Wilson intervals are in the results)."),
-    workers: int = typer.Option(1, "--workers", "-w", help="Rollouts in parallel (processes, one thread each)."),
+    workers: int = typer.Option(1, "--workers", "-w", min=1, max=256, help="Rollouts in parallel (processes, one thread each)."),
     predictor: Optional[Path] = typer.Option(None, help="Dreamer Predictor run (stage 1 or 2) for `demojepa`; "
                                           "default: the --world-model run when it is a stage-2 run."),
     meanpool: Optional[Path] = typer.Option(None, help="Mean-pool-fusion predictor run for `demojepa-meanpool`."),
     task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (default: every task of the suite)."),
-    videos: int = typer.Option(1, help="Scenes per task and method that get a video (source | target)."),
+    videos: int = typer.Option(1, min=0, help="Scenes per task and method that get a video (source | target)."),
     config: str = typer.Option("tiny", help="Preset or YAML whose `plan` (CEM) and `imitate` sections apply."),
     overrides: list[str] = typer.Option([], "--set", help="Override a field: --set plan.samples=200."),
     seed: int = typer.Option(0),
@@ -859,6 +912,10 @@ def eval_imitate_cmd(
     from pipelines.store import StoreError
 
     cfg = _model_config(config, overrides)
+    for flag, path in (("--world-model", world_model), ("--pairs", pairs), ("--predictor", predictor),
+                       ("--meanpool", meanpool)):
+        if path is not None and not path.exists():
+            fail(f"{flag} {path} does not exist")
     if predictor is None and any(m == "demojepa" for m in method):
         try:
             resolve_model(world_model, "dreamer")
@@ -889,8 +946,8 @@ def eval_imitate_cmd(
 @app.command()
 def quickstart(
     out_dir: Path = typer.Option(Path("runs/quickstart"), "--out", "-o", help="Where stores, videos and the report go."),
-    episodes: int = typer.Option(2, help="Episodes per task."),
-    workers: int = typer.Option(2, help="Worker processes."),
+    episodes: int = typer.Option(2, min=1, help="Episodes per task."),
+    workers: int = typer.Option(2, min=1, max=256, help="Worker processes."),
     source: str = typer.Option("sawyer", help="Arm that replays the Panda episodes (cross-embodiment pairs)."),
     train: bool = typer.Option(True, "--train/--no-train", help="Also train the tiny encoder, world model, "
                                "Dreamer Predictor and co-training on these stores, evaluate them, and run "

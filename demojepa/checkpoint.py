@@ -124,6 +124,9 @@ def save_model(path_stem: str | Path, tensors: dict[str, torch.Tensor], meta: di
     return stem.with_suffix(".safetensors")
 
 
+_TRAINED_BY = {"encoder": "encoder", "world_model": "stage0", "dreamer": "stage1"}  # kind -> `djepa train` command
+
+
 def resolve_model(path: str | Path, kind: str) -> Path:
     """A run directory, `<stem>.safetensors` or `<stem>.json` -> the stem of a `kind` model."""
     p = Path(path)
@@ -134,7 +137,7 @@ def resolve_model(path: str | Path, kind: str) -> Path:
     if not p.with_suffix(".json").exists():
         raise CheckpointError(f"no {kind} model at {path} (expected {p.with_suffix('.json')} and "
                               f"{p.with_suffix('.safetensors')}; train one with `djepa train "
-                              f"{'encoder' if kind == 'encoder' else 'stage0'}`)")
+                              f"{_TRAINED_BY.get(kind, 'stage0')}`)")
     return p
 
 

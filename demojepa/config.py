@@ -395,14 +395,19 @@ def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = Non
     path = Path(name_or_path)
     if str(name_or_path) in PRESETS:
         path = PRESET_DIR / f"{name_or_path}.yaml"
-    elif not path.exists():
+    elif not path.is_file():
         raise ConfigError(f"config {name_or_path!r} is neither a preset ({', '.join(PRESETS)}) nor a file")
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot be read as a YAML config ({e})") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: expected a mapping of config sections")
-    for k, v in (overrides or {}).items():
+    cfg = config_from_dict(raw, str(path))     # the file's own errors are blamed on the file ...
+    if not overrides:
+        return cfg
+    for k, v in overrides.items():
         _set_dotted(raw, k, v)
-    return config_from_dict(raw, str(path))
+    return config_from_dict(raw, f"--set {', '.join(overrides)}")   # ... and the overrides' on --set

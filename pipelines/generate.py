@@ -104,10 +104,19 @@ class GenerateConfig:
 
 def load_config(path: str, **overrides) -> GenerateConfig:
     """Read a generation config from YAML; an unknown or ill-typed field is an error that names it."""
+    import os
+
     import yaml
 
-    with open(path) as f:
-        raw = yaml.safe_load(f) or {}
+    if not os.path.isfile(path):
+        raise ValueError(f"config {path}: no such file")
+    try:
+        with open(path) as f:
+            raw = yaml.safe_load(f) or {}
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: cannot be read as a YAML config ({e})") from None
     if not isinstance(raw, dict):
         raise ValueError(f"{path}: expected a mapping of GenerateConfig fields")
     raw.update({k: v for k, v in overrides.items() if v is not None})
@@ -247,11 +256,17 @@ def generate(
     from pipelines.store import EpisodeStore
 
     cfg.validate()
-    store = EpisodeStore.create(out, store_attrs(cfg), overwrite=overwrite)
+    pool = OrderedPool(run_one, _failed, workers=workers, ray_address=ray_address)   # before the store: an
+    try:                                                                            # unreachable cluster writes nothing
+        store = EpisodeStore.create(out, store_attrs(cfg), overwrite=overwrite)
+    except BaseException:
+        pool.close()
+        raise
     meta = store.meta_table()
     legacy = _is_legacy(store)
     if legacy and cfg.play:
         store.close()
+        pool.close()
         raise _legacy_error(out)
     kinds = episode_kinds(meta, store.n_episodes)
     existing = Counter(zip(meta.get("task", np.array([], dtype=str)).tolist(), kinds.tolist()))
@@ -265,7 +280,6 @@ def generate(
     written, failures, truncated = Counter(), defaultdict(Counter), defaultdict(Counter)
     attempts = frames = play_frames = 0
     t_start = time.perf_counter()
-    pool = OrderedPool(run_one, _failed, workers=workers, ray_address=ray_address)
 
     def submit_more():
         nonlocal attempts

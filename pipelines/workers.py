@@ -29,6 +29,11 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 _STATE: dict[str, Any] = {}
+
+
+class PoolError(ValueError):
+    """The workers cannot be started (an unreachable Ray cluster)."""
+
 PARENT_POLL_S = 0.5  # how often a worker checks that its parent is alive, seconds
 
 
@@ -87,7 +92,10 @@ class _RayPool:
 
         self.ray = ray
         if not ray.is_initialized():
-            ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
+            try:
+                ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
+            except (ConnectionError, RuntimeError, ValueError) as e:
+                raise PoolError(f"cannot connect to the Ray cluster at {address!r}: {' '.join(str(e).split())}") from None
         self._remote: dict[Callable, Any] = {}
         self.slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
 

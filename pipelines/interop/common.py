@@ -177,3 +177,15 @@ def written_beside(out: str) -> Iterator[str]:
     if os.path.isdir(out):
         shutil.rmtree(out)
     os.replace(tmp, out)
+
+
+def export_source(store_path: str) -> EpisodeStore:
+    """The episode store to export, read-only; a pairs store or an empty store is refused (an export
+    of either would be a file of nothing)."""
+    store = EpisodeStore.open(store_path, mode="r")
+    if store.attrs.get("kind") == "pairs":
+        raise ValueError(f"{store_path} is a pairs store (frame maps, no frames); export its source or "
+                         f"target episode store ({store.attrs.get('source_store')} / {store.attrs.get('target_store')})")
+    if store.n_episodes == 0:
+        raise ValueError(f"{store_path} holds no episodes")
+    return store

@@ -31,8 +31,8 @@ from fractions import Fraction
 
 import numpy as np
 
-from pipelines.interop.common import (ImportFormatError, ImportSummary, check_robot_name, validate_episode, with_actions,
-                                      write_episodes, written_beside)
+from pipelines.interop.common import (ImportFormatError, ImportSummary, check_robot_name, export_source,
+                                      validate_episode, with_actions, write_episodes, written_beside)
 from pipelines.store import EpisodeStore
 
 CODEBASE_VERSION = "v3.0"
@@ -161,9 +161,7 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
     import pyarrow.parquet as pq
 
     t0 = time.perf_counter()
-    store = EpisodeStore.open(store_path, mode="r")
-    if store.n_episodes == 0:
-        raise ValueError(f"{store_path} holds no episodes")
+    store = export_source(store_path)
     if os.path.exists(out) and not overwrite:
         raise ValueError(f"{out} exists; pass --overwrite to replace it")
     a, meta, keys = store.attrs, store.meta_table(), store.keys

@@ -30,8 +30,9 @@ import time
 import numpy as np
 
 from pipelines.interop.common import (ImportFormatError, ImportSummary, check_images, check_robot_name,
-                                      open_hdf5, read, resample_indices, resize_frames, state_from_pose,
-                                      validate_episode, with_actions, write_episodes, written_beside)
+                                      export_source, open_hdf5, read, resample_indices, resize_frames,
+                                      state_from_pose, validate_episode, with_actions, write_episodes,
+                                      written_beside)
 from pipelines.store import EpisodeStore
 
 EXPORT_MARK = "djepa_store_attrs"  # data attr written by `export_robomimic`
@@ -183,9 +184,7 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
     import h5py
 
     t0 = time.perf_counter()
-    store = EpisodeStore.open(store_path, mode="r")
-    if store.n_episodes == 0:
-        raise ValueError(f"{store_path} holds no episodes")
+    store = export_source(store_path)
     keys = store.keys
     meta = store.meta_table()
     a = store.attrs

@@ -100,6 +100,12 @@ def open_target(path: str, cfg: RetargetConfig) -> EpisodeStore:
     if missing:
         raise RetargetError(f"target store {path} lacks {missing} (the control-rate TCP trajectory that replay "
                             "follows); regenerate it with this version of `djepa data generate`")
+    if cfg.tasks:   # a filter that selects nothing is a mistake, not an empty success
+        have = set(store.meta_table()["task"].tolist())
+        absent = [t for t in cfg.tasks if t not in have]
+        if absent:
+            raise RetargetError(f"target store {path} has no episodes of task(s) {absent}; its tasks: "
+                                f"{', '.join(sorted(have))}")
     return store
 
 
