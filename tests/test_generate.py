@@ -199,6 +199,48 @@ def test_two_workers_write_the_same_episodes_in_the_same_order(store_path, tmp_p
     np.testing.assert_array_equal(a.frames("rgb"), b.frames("rgb"))
 
 
+def _spawned_workers() -> list[int]:
+    """Pids of this process's multiprocessing spawn workers (not its resource tracker)."""
+    me, out = os.getpid(), []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(stat[1]) == me and b"spawn_main" in cmd:
+            out.append(int(pid))
+    return out
+
+
+def test_a_killed_worker_changes_neither_the_episodes_nor_their_order(store_path, tmp_path):
+    """A worker killed mid-scene: the pool restarts, its scenes run again, and the store equals the
+    serial run's frame for frame, in the same order."""
+    import threading
+
+    def kill_one_worker():
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            pids = _spawned_workers()
+            if pids:
+                time.sleep(1.5)                 # inside its first scene
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+                return
+            time.sleep(0.05)
+
+    killed: list[int] = []
+    t = threading.Thread(target=kill_one_worker, daemon=True)
+    t.start()
+    path = tmp_path / "killed.zarr"
+    summary = generate(small_cfg(), str(path), workers=2)
+    t.join()
+    assert killed and summary.written == {"pick_and_lift": 2}
+    a, b = EpisodeStore.open(str(store_path)), EpisodeStore.open(str(path))
+    assert a.meta_table()["scene_id"].tolist() == b.meta_table()["scene_id"].tolist()
+    np.testing.assert_array_equal(a.frames("rgb"), b.frames("rgb"))
+
+
 def test_config_file_errors_name_the_field(tmp_path):
     from pipelines.generate import load_config
 
