@@ -125,6 +125,21 @@ def reset_scene(sim: Sim, task, variation: int, seed: int, arm_q: np.ndarray | N
     sim.settle(SETTLE_S)
 
 
+def frame_successes(robot: str, task_name: str, variation: int, seed: int, states: np.ndarray,
+                    cache: "SceneCache | None" = None) -> np.ndarray:
+    """The task's success check on every recorded MuJoCo state of an episode (restored in its scene,
+    reset from its seed): per-frame booleans, e.g. robosuite's sparse reward for an export."""
+    cache = cache or SceneCache()
+    task = get_task(task_name)
+    sim = Sim(cache.scene(robot, task_name, variation))
+    reset_scene(sim, task, variation, seed)
+    out = np.zeros(len(states), dtype=bool)
+    for k, flat in enumerate(states):
+        sim.set_state(flat)
+        out[k] = bool(task.success(sim))
+    return out
+
+
 class Recorder:
     """Collects the recorded frames of an episode (every `every`-th control period)."""
 

@@ -192,6 +192,14 @@ class Sim:
         return out
 
     def set_state(self, flat: np.ndarray) -> None:
-        """Restore a state from `get_state` and recompute derived quantities (poses, contacts)."""
+        """Restore a state from `get_state` and recompute derived quantities (poses, contacts); the
+        gripper command is read back from the restored actuator controls (the state holds `ctrl`), so
+        checks such as `is_grasping` see the command of that moment."""
         mujoco.mj_setState(self.model, self.data, np.asarray(flat, dtype=np.float64), self._state_spec)
         mujoco.mj_forward(self.model, self.data)
+        s = self.scene
+        span = np.atleast_1d(s.grip_ctrl_closed - s.grip_ctrl_open).astype(float)
+        k = int(np.argmax(np.abs(span)))       # the gripper actuator with the largest control range
+        if len(s.grip_act) and span[k]:
+            ctrl = float(np.atleast_1d(self.data.ctrl[s.grip_act])[k])
+            self.gripper_command = float(np.clip((ctrl - np.atleast_1d(s.grip_ctrl_open)[k]) / span[k], 0.0, 1.0))

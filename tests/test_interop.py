@@ -77,6 +77,59 @@ def test_robomimic_import_maps_poses_and_gripper_to_our_state(tmp_path):
     assert "native_state" in ep and "sim_state" not in ep  # another model's MuJoCo states stay apart
 
 
+def test_robosuite_gripper_is_read_from_the_recorded_command(tmp_path):
+    """A file as robosuite's `gather_demonstrations_as_hdf5` + robomimic's `dataset_states_to_obs.py`
+    write it: the Panda starts half-open (0.042 m between the fingers), narrower than around the
+    grasped cube (0.061 m); the gripper command actions[:, -1] (-1 open, +1 close) says what the
+    fingers cannot."""
+    src = write_robomimic(tmp_path / "lift.hdf5", lengths=(12, 10))
+    with h5py.File(src, "r+") as f:
+        for i, n in enumerate((12, 10)):
+            g = f[f"data/demo_{i}"]
+            closed = np.arange(n) >= n // 2
+            width = np.where(closed, 0.061, 0.042) if i == 0 else np.where(closed, 0.044, 0.042)
+            del g["obs/robot0_gripper_qpos"]
+            g["obs/robot0_gripper_qpos"] = np.stack([width / 2, -width / 2], axis=1)
+            a = g["actions"][()]
+            a[:, -1] = np.where(closed, 1.0, -1.0)
+            g["actions"][...] = a
+    summary = import_robomimic(str(src), str(tmp_path / "s.zarr"), robot="panda")
+    assert "actions[:, -1]" in summary.keys_used["state"]
+    s = EpisodeStore.open(str(tmp_path / "s.zarr"))
+    for i, n in enumerate((12, 10)):
+        grip = s.episode(i)["state"][:, 6]
+        np.testing.assert_array_equal(grip, (np.arange(n) >= n // 2).astype(np.float32))   # open idle, closed holding
+
+
+def test_raw_robosuite_demo_file_says_how_to_get_an_importable_one(tmp_path):
+    path = tmp_path / "demo.hdf5"
+    with h5py.File(path, "w") as f:   # gather_demonstrations_as_hdf5: states + actions, no obs
+        g = f.create_group("data/demo_1")
+        g["states"] = np.zeros((5, 30))
+        g["actions"] = np.zeros((5, 7))
+        g.create_group("obs")
+    with pytest.raises(ImportFormatError, match="dataset_states_to_obs.py"):
+        import_robomimic(str(path), str(tmp_path / "x.zarr"), robot="panda")
+    assert not (tmp_path / "x.zarr").exists()
+
+
+def test_exported_env_args_build_the_robosuite_environment(tmp_path):
+    """A store of a task robosuite has (`lift`): robosuite's own `make` builds the environment from
+    the exported env_args, as a robomimic rollout does."""
+    import robosuite
+
+    path = tmp_path / "lift.zarr"
+    generate(GenerateConfig(robot="panda", tasks=["lift"], episodes=1, camera=CameraSpec(width=32, height=32)), str(path))
+    export_robomimic(str(path), str(tmp_path / "lift.hdf5"))
+    with h5py.File(tmp_path / "lift.hdf5") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+    assert env_args["env_name"] == "Lift"
+    env = robosuite.make(env_args["env_name"], **env_args["env_kwargs"], has_renderer=False,
+                         has_offscreen_renderer=False, use_camera_obs=False)
+    assert [r.name for r in env.robots] == ["Panda"]
+    env.close()
+
+
 def test_observation_only_file_imports_as_an_action_free_store(tmp_path):
     src = write_robomimic(tmp_path / "video.hdf5", eef=False)
     summary = import_robomimic(str(src), str(tmp_path / "v.zarr"), robot="ur5e")
@@ -133,8 +186,19 @@ def test_robomimic_export_then_import_is_exact(store, tmp_path):
         valid = [s.decode() for s in f["mask/valid"][()]]
         assert sorted(train + valid, key=lambda s: int(s[5:])) == ["demo_0", "demo_1"] and not set(train) & set(valid)
         assert f["data"].attrs["total"] == result["frames"]
-        assert json.loads(f["data"].attrs["env_args"])["type"] == 1
+        env_args = json.loads(f["data"].attrs["env_args"])
+        assert env_args["type"] == 1 and env_args["env_kwargs"]["robots"] == ["Panda"]   # robosuite's class name
         assert f["data/demo_0/obs/agentview_image"].dtype == np.uint8
+        for name in train + valid:   # what robomimic's SequenceDataset reads (load_next_obs=True by default)
+            g = f[f"data/{name}"]
+            assert set(g["next_obs"].keys()) == set(g["obs"].keys())
+            for k in g["obs"]:
+                o, nx = g["obs"][k][()], g["next_obs"][k][()]
+                assert nx.shape == o.shape and np.array_equal(nx[:-1], o[1:]) and np.array_equal(nx[-1], o[-1])
+            r = g["rewards"][()]   # robosuite's sparse reward: 1 where the task check holds, at least at the end
+            assert r.shape == (g.attrs["num_samples"],) and set(np.unique(r)) <= {0.0, 1.0} and r[-1] == 1.0
+            assert r[0] == 0.0 and g["dones"][-1] == 1
+        assert result["rewards"] == "success_check" and result["tasks"] == ["pick_and_lift", "push_button"]
     import_robomimic(str(out), str(tmp_path / "back.zarr"), robot="panda")
     a, b = EpisodeStore.open(str(store)), EpisodeStore.open(str(tmp_path / "back.zarr"))
     assert sorted(a.keys) == sorted(b.keys)

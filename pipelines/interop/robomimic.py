@@ -74,18 +74,26 @@ def import_robomimic(path: str, out: str, *, robot: str | None = None, task: str
         used = summary.keys_used
         if camera:
             used["rgb"] = f"obs/{camera}"
+        grip_source = "none"   # where the closing fraction comes from: djepa | command | fingers | none
         if "djepa_state" in obs_keys:
             used["state"] = "obs/djepa_state"
         elif {"robot0_eef_pos", "robot0_eef_quat"} <= set(obs_keys):
-            grip = "obs/djepa_gripper" if "djepa_gripper" in obs_keys else (
-                "obs/robot0_gripper_qpos (finger opening, normalised over the file)"
-                if "robot0_gripper_qpos" in obs_keys else "none (0 = open)")
+            grip_source = ("djepa" if "djepa_gripper" in obs_keys else "command" if _binary_gripper_command(data, names)
+                           else "fingers" if "robot0_gripper_qpos" in obs_keys else "none")
+            grip = {"djepa": "obs/djepa_gripper",
+                    "command": "actions[:, -1] (the recorded gripper command: -1 open, +1 closed)",
+                    "fingers": "obs/robot0_gripper_qpos (finger opening, normalised over the file: no binary "
+                               "gripper command in actions)",
+                    "none": "none (0 = open)"}[grip_source]
             used["state"] = f"obs/robot0_eef_pos + obs/robot0_eef_quat (xyzw) + gripper: {grip}"
         else:
             summary.skipped["state"] = ("no obs/robot0_eef_pos + robot0_eef_quat: imported without state and "
                                         "action (an action-free store)")
         if not camera and "state" not in used:
-            raise ImportFormatError(f"{path}: neither images nor end-effector poses in obs (keys: {obs_keys})")
+            hint = (" — a raw robosuite demo file (states + actions): make observations with robomimic's "
+                    "`dataset_states_to_obs.py --dataset FILE --output_name obs.hdf5 --camera_names agentview` "
+                    "and import that") if "states" in first and not obs_keys else ""
+            raise ImportFormatError(f"{path}: neither images nor end-effector poses in obs (keys: {obs_keys}){hint}")
         if "robot0_joint_pos" in obs_keys:
             used["joint_pos"] = "obs/robot0_joint_pos"
         if "actions" in first and not ours:  # our own export's actions are the DESIGN.md ones
@@ -95,7 +103,7 @@ def import_robomimic(path: str, out: str, *, robot: str | None = None, task: str
                 used[src.removeprefix("djepa_")] = f"obs/{src}"
         if "states" in first:
             used["sim_state" if ours else "native_state"] = "states"
-        width_range = _gripper_range(data, names) if "robot0_gripper_qpos" in obs_keys else None
+        width_range = _gripper_range(data, names) if grip_source == "fingers" else None
         required = [k for k in obs_keys if k == camera or k.startswith("djepa_") or k in (
             "robot0_eef_pos", "robot0_eef_quat", "robot0_joint_pos", "robot0_gripper_qpos")]
         task_name = task or (ours or {}).get("task") or env_args.get("env_name") or "imported"
@@ -109,12 +117,26 @@ def import_robomimic(path: str, out: str, *, robot: str | None = None, task: str
         def episodes():
             for i, name in enumerate(names):
                 yield _episode(data[name], f"{path}:data/{name}", used, required, camera, size, fps_in, fps,
-                               width_range, bool(ours)), _meta(data[name], name, i, task_name)
+                               grip_source, width_range, bool(ours)), _meta(data[name], name, i, task_name)
 
         write_episodes(out, attrs, episodes(), overwrite, summary, progress)
         return summary
     finally:
         f.close()
+
+
+def _binary_gripper_command(data, names) -> bool:
+    """Whether every demo's last action column is a binary gripper command (robosuite: -1 open, +1
+    closed): then it, not the finger opening, says whether the gripper is closed (robosuite's Panda
+    starts half-open, narrower than around a grasped cube, so widths cannot be normalised)."""
+    for n in names:
+        a = data[n].get("actions")
+        if a is None or a.ndim != 2 or a.shape[1] < 7:
+            return False
+        g = np.asarray(a[:, -1])
+        if not np.all(np.isclose(np.abs(g), 1.0, atol=1e-3)):
+            return False
+    return True
 
 
 def _gripper_range(data, names) -> tuple[float, float]:
@@ -126,7 +148,7 @@ def _gripper_range(data, names) -> tuple[float, float]:
     return float(w.min()), float(w.max())
 
 
-def _episode(demo, where, used, required, camera, size, fps_in, fps, width_range, ours) -> dict:
+def _episode(demo, where, used, required, camera, size, fps_in, fps, grip_source, width_range, ours) -> dict:
     if "obs" not in demo:
         raise ImportFormatError(f"{where}: no 'obs' group (keys: {sorted(demo.keys())})")
     obs = demo["obs"]
@@ -147,8 +169,10 @@ def _episode(demo, where, used, required, camera, size, fps_in, fps, width_range
             pos = read(obs, "robot0_eef_pos", where)[idx]
             xyzw = read(obs, "robot0_eef_quat", where)[idx]
             wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
-            if "djepa_gripper" in obs:
+            if grip_source == "djepa":
                 grip = read(obs, "djepa_gripper", where).reshape(-1)[idx]
+            elif grip_source == "command":   # closing fraction 0 (open) .. 1 (closed)
+                grip = (np.clip(read(demo, "actions", where)[idx, -1], -1, 1) + 1) / 2
             elif width_range is not None:
                 q = read(obs, "robot0_gripper_qpos", where)[idx]
                 lo, hi = width_range
@@ -180,7 +204,17 @@ def _meta(demo, name: str, i: int, task: str) -> dict:
 # ---------------------------------------------------------------------- export
 def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camera_name: str = "agentview",
                      val_ratio: float = 0.1, progress=None) -> dict:
-    """Write the store as a robomimic HDF5 file (one demo per episode, `mask/train` and `mask/valid`)."""
+    """Write the store as a robomimic HDF5 file: one demo per episode with `obs`, `next_obs` (obs one
+    frame ahead, the last frame repeated, as robomimic writes it), `actions`, `states`, `rewards`
+    (robosuite's sparse reward: 1 on the frames where the task's success check holds, recomputed from
+    each recorded MuJoCo state; without states, 1 on a successful demo's last frame) and `dones`;
+    `mask/train` / `mask/valid` (at least one valid demo when there are two or more).
+
+    `env_args` names robosuite's robot class (`Panda`, ...) and environment where robosuite has the
+    task (`lift` -> `Lift`, `stack` -> `Stack`, `door` -> `Door`), else our task name. robomimic keeps
+    one environment per file: a multi-task store's file names its first task there, every demo
+    carries its own in the `djepa_task` attribute, and the summary lists them (export one store per
+    task to roll out in robosuite)."""
     import h5py
 
     t0 = time.perf_counter()
@@ -188,9 +222,17 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
     keys = store.keys
     meta = store.meta_table()
     a = store.attrs
-    env_args = {"env_name": str(meta["task"][0]), "env_version": a.get("package_versions", {}).get("robosuite", ""),
-                "type": 1, "env_kwargs": {"robots": [a.get("robot")], "control_freq": a.get("fps"),
+    tasks = sorted(set(meta["task"].tolist()))
+    env_args = {"env_name": ROBOSUITE_ENVS.get(str(meta["task"][0]), str(meta["task"][0])),
+                "env_version": a.get("package_versions", {}).get("robosuite", ""),
+                "type": 1, "env_kwargs": {"robots": [_robosuite_robot(a.get("robot"))], "control_freq": a.get("fps"),
                                            "camera_names": [camera_name]}}
+    rewards_from = _reward_source(store)
+    scenes = None
+    if rewards_from == "success_check":
+        from pipelines.episode import SceneCache
+
+        scenes = SceneCache()   # compiled once per (task, variation), not per demo
     with written_beside(out) as tmp:   # out.partial, moved into place on success, deleted on an error
         frames = 0
         with h5py.File(tmp, "w") as f:
@@ -221,7 +263,12 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
                     g["actions"] = ep["action"].astype(np.float64)
                 if "sim_state" in ep:
                     g["states"] = ep["sim_state"]
-                g["rewards"] = np.zeros(n)
+                nxt = g.create_group("next_obs")   # robomimic's SequenceDataset loads it by default
+                for k in obs.keys():
+                    v = obs[k][()]
+                    nxt.create_dataset(k, data=np.concatenate([v[1:], v[-1:]]),
+                                       **({"compression": "gzip", "compression_opts": 1} if v.ndim == 4 else {}))
+                g["rewards"] = _rewards(rewards_from, meta, i, ep, a.get("robot"), scenes)
                 dones = np.zeros(n, dtype=np.int64)
                 dones[-1] = 1
                 g["dones"] = dones
@@ -231,9 +278,10 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
             data.attrs["total"] = frames
             data.attrs["env_args"] = json.dumps(env_args, indent=4)
             data.attrs[EXPORT_MARK] = json.dumps({"robot": a.get("robot"), "fps": a.get("fps"), "camera": a.get("camera", {}),
-                                                  "task": str(meta["task"][0]), "conventions": a.get("conventions", {})})
+                                                  "task": str(meta["task"][0]), "tasks": tasks,
+                                                  "conventions": a.get("conventions", {})})
             order = np.random.default_rng(0).permutation(len(names))
-            n_val = int(round(val_ratio * len(names))) if len(names) > 1 else 0
+            n_val = max(1, int(round(val_ratio * len(names)))) if len(names) > 1 else 0   # robomimic validates on it
             valid = sorted((names[j] for j in order[:n_val]), key=lambda s: int(s[5:]))
             train = [n for n in names if n not in valid]
             mask = f.create_group("mask")
@@ -241,4 +289,40 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
             mask["valid"] = np.array(valid, dtype="S")
     wall = time.perf_counter() - t0
     return {"out": out, "format": "robomimic", "episodes": store.n_episodes, "frames": frames, "wall_s": wall,
-            "frames_per_s": frames / max(wall, 1e-9), "train": len(train), "valid": len(valid)}
+            "frames_per_s": frames / max(wall, 1e-9), "train": len(train), "valid": len(valid),
+            "env_name": env_args["env_name"], "tasks": tasks, "rewards": rewards_from}
+
+
+# robosuite environments that are our tasks (the file's env_args can then build them with robosuite.make)
+ROBOSUITE_ENVS = {"lift": "Lift", "stack": "Stack", "door": "Door"}
+
+
+def _robosuite_robot(name: str | None) -> str | None:
+    """robosuite's robot class for a registry name (`panda` -> `Panda`); other names unchanged."""
+    from pipelines.robots import ROBOTS
+
+    return ROBOTS[name].model if name in ROBOTS else name
+
+
+def _reward_source(store) -> str:
+    """"success_check": each frame's task check on its restored MuJoCo state (a store we recorded:
+    a registry robot, `sim_state`); else "last_frame" (1 on a successful demo's last frame)."""
+    from pipelines.robots import ROBOTS
+    from pipelines.tasks import all_tasks
+
+    tasks = set(store.meta_table()["task"].tolist())
+    ours = store.attrs.get("robot") in ROBOTS and "sim_state" in store.keys and tasks <= set(all_tasks())
+    return "success_check" if ours else "last_frame"
+
+
+def _rewards(source: str, meta: dict, i: int, ep: dict, robot: str, scenes) -> np.ndarray:
+    n = len(next(iter(ep.values())))
+    if source == "success_check":
+        from pipelines.episode import frame_successes
+
+        size = int(meta["sim_state_size"][i]) if "sim_state_size" in meta else None
+        return frame_successes(robot, str(meta["task"][i]), int(meta["variation"][i]), int(meta["seed"][i]),
+                               ep["sim_state"][:, :size], scenes).astype(np.float64)
+    r = np.zeros(n)
+    r[-1] = float(bool(meta["success"][i])) if "success" in meta else 0.0
+    return r
