@@ -48,21 +48,28 @@ SMALL = {"encoder.img_size": 64, "encoder.embed_dim": 48, "encoder.depth": 2, "e
          "run.log_every": 2, "run.ckpt_every": 20, "data.val_fraction": 0.34}
 
 
+def panda_and_sawyer(d, tasks, episodes, size, pairs="pairs.zarr"):
+    """d/panda.zarr: `episodes` planner demos per task at `size` px; d/sawyer.zarr + d/`pairs`: their
+    replay on a Sawyer (exact pairs). Returns `d`."""
+    from pipelines.camera import CameraSpec
+    from pipelines.generate import GenerateConfig, generate
+    from pipelines.retarget.stage import RetargetConfig, retarget
+
+    generate(GenerateConfig(robot="panda", tasks=list(tasks), episodes=episodes,
+                            camera=CameraSpec(width=size, height=size)), str(d / "panda.zarr"))
+    retarget(RetargetConfig(source="sawyer"), str(d / "panda.zarr"), str(d / "sawyer.zarr"), str(d / pairs))
+    return d
+
+
 @pytest.fixture(scope="session")
 def paired_runs(tmp_path_factory):
     """A real 64-px Panda store (push_button, pick_and_lift; 3 episodes each) replayed on a Sawyer,
     with a tiny encoder and stage-0 world model trained on it: (directory, config). Read-only."""
-    from pipelines.camera import CameraSpec
-    from pipelines.generate import GenerateConfig, generate
-    from pipelines.retarget.stage import RetargetConfig, retarget
     from demojepa.config import load_config
     from demojepa.train.encoder import train_encoder
     from demojepa.train.stage0 import train_stage0
 
-    d = tmp_path_factory.mktemp("dreamer")
-    generate(GenerateConfig(robot="panda", tasks=["push_button", "pick_and_lift"], episodes=3,
-                            camera=CameraSpec(width=64, height=64)), str(d / "panda.zarr"))
-    retarget(RetargetConfig(source="sawyer"), str(d / "panda.zarr"), str(d / "sawyer.zarr"), str(d / "pairs.zarr"))
+    d = panda_and_sawyer(tmp_path_factory.mktemp("dreamer"), ["push_button", "pick_and_lift"], 3, 64)
     cfg = load_config("tiny", SMALL)
     train_encoder(str(d / "panda.zarr"), cfg, d / "enc")
     train_stage0(str(d / "panda.zarr"), cfg, d / "s0", d / "enc")

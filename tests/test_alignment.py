@@ -86,15 +86,9 @@ def test_losses_are_finite_and_uniform_drops_leave_the_cycle_loss_unchanged():
 
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
-    from pipelines.camera import CameraSpec
-    from pipelines.generate import GenerateConfig, generate
-    from pipelines.retarget.stage import RetargetConfig, retarget
+    from conftest import panda_and_sawyer
 
-    d = tmp_path_factory.mktemp("align")
-    generate(GenerateConfig(robot="panda", tasks=["pick_and_lift"], episodes=2, camera=CameraSpec(width=48, height=48)),
-             str(d / "panda.zarr"))
-    retarget(RetargetConfig(source="sawyer"), str(d / "panda.zarr"), str(d / "sawyer.zarr"), str(d / "rt_pairs.zarr"))
-    return d
+    return panda_and_sawyer(tmp_path_factory.mktemp("align"), ["pick_and_lift"], 2, 48, pairs="rt_pairs.zarr")
 
 
 def test_gtcc_pairs_and_retarget_pairs_load_through_the_same_reader(stores):

@@ -8,18 +8,13 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from pipelines.camera import CameraSpec
-from pipelines.generate import GenerateConfig, generate
-from pipelines.retarget.stage import RetargetConfig, retarget
+from conftest import panda_and_sawyer
 
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
     """A one-episode Panda store, its Sawyer replay and pairs, a directory, a broken YAML, a file."""
-    d = tmp_path_factory.mktemp("bad_input")
-    generate(GenerateConfig(robot="panda", tasks=["reach"], episodes=1, camera=CameraSpec(width=32, height=32)),
-             str(d / "panda.zarr"))
-    retarget(RetargetConfig(source="sawyer"), str(d / "panda.zarr"), str(d / "sawyer.zarr"), str(d / "pairs.zarr"))
+    d = panda_and_sawyer(tmp_path_factory.mktemp("bad_input"), ["reach"], 1, 32)
     from demojepa.config import load_config
     from demojepa.train.encoder import train_encoder
 
