@@ -79,15 +79,15 @@ def test_robomimic_import_maps_poses_and_gripper_to_our_state(tmp_path):
 
 def test_robosuite_gripper_is_read_from_the_recorded_command(tmp_path):
     """A file as robosuite's `gather_demonstrations_as_hdf5` + robomimic's `dataset_states_to_obs.py`
-    write it: the Panda starts half-open (0.042 m between the fingers), narrower than around the
-    grasped cube (0.061 m); the gripper command actions[:, -1] (-1 open, +1 close) says what the
-    fingers cannot."""
+    write it: the Panda starts half-open (0.042 m between the fingers), narrower than around a
+    grasped cube (0.061 m, demo 0) or wider than around a thin object (0.030 m, demo 1); the gripper
+    command actions[:, -1] (-1 open, +1 close) says what the finger widths cannot."""
     src = write_robomimic(tmp_path / "lift.hdf5", lengths=(12, 10))
     with h5py.File(src, "r+") as f:
         for i, n in enumerate((12, 10)):
             g = f[f"data/demo_{i}"]
             closed = np.arange(n) >= n // 2
-            width = np.where(closed, 0.061, 0.042) if i == 0 else np.where(closed, 0.044, 0.042)
+            width = np.where(closed, 0.061 if i == 0 else 0.030, 0.042)
             del g["obs/robot0_gripper_qpos"]
             g["obs/robot0_gripper_qpos"] = np.stack([width / 2, -width / 2], axis=1)
             a = g["actions"][()]
