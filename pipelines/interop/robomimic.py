@@ -228,11 +228,7 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
                 "type": 1, "env_kwargs": {"robots": [_robosuite_robot(a.get("robot"))], "control_freq": a.get("fps"),
                                            "camera_names": [camera_name]}}
     rewards_from = _reward_source(store)
-    scenes = None
-    if rewards_from == "success_check":
-        from pipelines.episode import SceneCache
-
-        scenes = SceneCache()   # compiled once per (task, variation), not per demo
+    rewards = _all_rewards(store, meta, rewards_from)
     with written_beside(out) as tmp:   # out.partial, moved into place on success, deleted on an error
         frames = 0
         with h5py.File(tmp, "w") as f:
@@ -268,7 +264,7 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
                     v = obs[k][()]
                     nxt.create_dataset(k, data=np.concatenate([v[1:], v[-1:]]),
                                        **({"compression": "gzip", "compression_opts": 1} if v.ndim == 4 else {}))
-                g["rewards"] = _rewards(rewards_from, meta, i, ep, a.get("robot"), scenes)
+                g["rewards"] = rewards[i]
                 dones = np.zeros(n, dtype=np.int64)
                 dones[-1] = 1
                 g["dones"] = dones
@@ -315,14 +311,24 @@ def _reward_source(store) -> str:
     return "success_check" if ours else "last_frame"
 
 
-def _rewards(source: str, meta: dict, i: int, ep: dict, robot: str, scenes) -> np.ndarray:
-    n = len(next(iter(ep.values())))
-    if source == "success_check":
-        from pipelines.episode import frame_successes
+def _all_rewards(store, meta: dict, source: str) -> list[np.ndarray]:
+    """Per-episode reward arrays. With "success_check" the episodes are visited scene by scene
+    (sorted by task and variation), so each scene is compiled once however the store interleaves them."""
+    n_ep = store.n_episodes
+    lengths = [store.episode_slice(i).stop - store.episode_slice(i).start for i in range(n_ep)]
+    if source != "success_check":
+        out = [np.zeros(n) for n in lengths]
+        for i, r in enumerate(out):
+            r[-1] = float(bool(meta["success"][i])) if "success" in meta else 0.0
+        return out
+    from pipelines.episode import SceneCache, frame_successes
 
+    scenes, out = SceneCache(max_scenes=1), [None] * n_ep
+    robot = store.attrs["robot"]
+    for i in sorted(range(n_ep), key=lambda i: (str(meta["task"][i]), int(meta["variation"][i]))):
+        sl = store.episode_slice(i)
         size = int(meta["sim_state_size"][i]) if "sim_state_size" in meta else None
-        return frame_successes(robot, str(meta["task"][i]), int(meta["variation"][i]), int(meta["seed"][i]),
-                               ep["sim_state"][:, :size], scenes).astype(np.float64)
-    r = np.zeros(n)
-    r[-1] = float(bool(meta["success"][i])) if "success" in meta else 0.0
-    return r
+        states = store.frames("sim_state", sl.start, sl.stop)[:, :size]
+        out[i] = frame_successes(robot, str(meta["task"][i]), int(meta["variation"][i]), int(meta["seed"][i]),
+                                 states, scenes).astype(np.float64)
+    return out
