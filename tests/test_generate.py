@@ -129,7 +129,7 @@ def test_sigkill_then_rerun_ends_with_requested_episodes(tmp_path):
         (["--task", "make_coffee"], "valid tasks:"),
         (["--variation", "99"], "variations 0.."),
         (["--fps", "7"], "divide"),
-        (["--size", "4"], "width"),
+        (["--size", "4"], "--size"),
     ],
 )
 def test_cli_bad_input_fails_before_work(tmp_path, args, message):
