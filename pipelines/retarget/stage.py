@@ -185,18 +185,24 @@ def retarget(cfg: RetargetConfig, target_path: str, out: str, pairs_path: str, *
     camera = CameraSpec.from_attrs(target.attrs["camera"])
     tcfg = target.attrs.get("config", {})
     fps = int(target.attrs["fps"])
-    source = EpisodeStore.create(out, source_attrs(target, cfg), overwrite=overwrite)
+    # the workers first: a cluster that cannot be reached fails before any store is created
+    pool = OrderedPool(run_replay, _failed, workers=workers, ray_address=ray_address)
+    try:
+        source = EpisodeStore.create(out, source_attrs(target, cfg), overwrite=overwrite)
+    except BaseException:
+        pool.close()
+        raise
     try:
         pairs = EpisodeStore.create(pairs_path, pairs_attrs(
             pairs_path, method="retarget", source_store=out, target_store=target_path, source_robot=cfg.source,
             target_robot=cfg.target, fps=fps, config={"retarget": cfg.identity(), "target_config": tcfg},
             camera=target.attrs.get("camera")), overwrite=overwrite)
-    except Exception:
+    except BaseException:
         source.close()
+        pool.close()
         raise
     summary = RetargetSummary(out, pairs_path, cfg.source, cfg.target, workers=workers)
     t_start = time.perf_counter()
-    pool = None
     try:
         excluded = list(pairs.attrs.get("excluded", []))
         paired = set(pairs.meta_table().get("target_episode", np.zeros(0, int)).tolist())
@@ -227,7 +233,6 @@ def retarget(cfg: RetargetConfig, target_path: str, out: str, pairs_path: str, *
 
         attempted, paired_n, excl = Counter(), Counter(), defaultdict(Counter)
         pos, rot, ik = defaultdict(list), defaultdict(list), defaultdict(list)
-        pool = OrderedPool(run_replay, _failed, workers=workers, ray_address=ray_address)
         queue = list(todo)
         while queue or pool.pending:
             while queue and pool.in_flight < pool.capacity:
@@ -254,8 +259,7 @@ def retarget(cfg: RetargetConfig, target_path: str, out: str, pairs_path: str, *
                 if queue and pool.in_flight < pool.capacity:
                     pool.submit(spec(queue.pop(0)))
     finally:
-        if pool is not None:
-            pool.close()
+        pool.close()
         source.close()
         pairs.close()
     summary.attempted, summary.paired = dict(attempted), dict(paired_n)
