@@ -174,10 +174,13 @@ class DreamerConfig(_Strict):
 
 
 class Stage1Config(_Strict):
-    """Stage-1 training of `P_theta` on pairs: goal offset `n` frames, temporal perturbation radius `r`."""
+    """Stage-1 training of `P_theta` on pairs: goal offset `n` frames, temporal perturbation radius `r`,
+    goal loss `loss`: "l2" (mean squared error, the paper) or "l1" (mean absolute error, the distance
+    the planner's energy and goal test use with `plan.distance: l1`)."""
 
     n: int = 2
     r: int = 1
+    loss: Literal["l2", "l1"] = "l2"
     optim: OptimConfig = OptimConfig()
 
     @model_validator(mode="after")

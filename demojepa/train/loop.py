@@ -117,6 +117,20 @@ def _to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
 
 
+def with_new_defaults(stored: dict) -> dict:
+    """A run's recorded config with the fields added to `DemoJepaConfig` since it was written filled
+    in at their defaults (a new field's default is the behaviour before it existed), so a run made by
+    an older version still resumes; a field it recorded is compared as recorded."""
+    from demojepa.config import DemoJepaConfig
+
+    def fill(rec, default):
+        if not isinstance(rec, dict) or not isinstance(default, dict):
+            return rec
+        return {**{k: v for k, v in default.items() if k not in rec}, **{k: fill(v, default.get(k)) for k, v in rec.items()}}
+
+    return fill(stored, DemoJepaConfig().to_dict())
+
+
 def _config_diff(a, b, where="") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
@@ -215,7 +229,7 @@ def _fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_di
     ckpt = latest_checkpoint(run_dir)
     if ckpt is not None:
         model_t, train_t, meta = load_checkpoint(ckpt)
-        diff = _config_diff(meta["config"], config)
+        diff = _config_diff(with_new_defaults(meta["config"]), config)
         if diff:
             raise CheckpointError(f"{run_dir} holds a run with another config ({'; '.join(diff[:6])}); "
                                   f"resume with the same config or use a new run directory")

@@ -100,21 +100,24 @@ def stage_windows(latents: PairLatents, tasks: tuple[str, ...], field: str, n: i
 
 
 class Stage1Objective:
-    def __init__(self, predictor: DreamerPredictor):
+    """The goal loss d(P(z^t_k, z^s_k, z^s_{k+n}), E(o^t_{k+n})), d = mean squared (`"l2"`, the paper)
+    or mean absolute (`"l1"`) error; validation reports the naive and copy-current goals on the same d."""
+
+    def __init__(self, predictor: DreamerPredictor, loss: str = "l2"):
         self.module = predictor
+        self.d = (lambda a, b: ((a - b) ** 2).mean()) if loss == "l2" else (lambda a, b: (a - b).abs().mean())
 
     def trainable(self):
         return list(self.module.parameters())
 
     def loss(self, batch, g):
         z_goal = self.module(batch["z_t"], batch["z_s"], batch["z_sn"])
-        loss = ((z_goal - batch["goal"]) ** 2).mean()
-        return loss, {}
+        return self.d(z_goal, batch["goal"]), {}
 
     def validate(self, batch, g):
         loss, _ = self.loss(batch, g)
-        naive = ((batch["z_sn"] - batch["goal"]) ** 2).mean()
-        copy = ((batch["z_t"] - batch["goal"]) ** 2).mean()
+        naive = self.d(batch["z_sn"], batch["goal"])
+        copy = self.d(batch["z_t"], batch["goal"])
         return {"loss": float(loss), "naive": float(naive), "copy_current": float(copy)}
 
 
@@ -130,7 +133,7 @@ def train_stage1(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, enco
     ds, vds = stage_windows(latents, cfg.split.stage1_tasks, "split.stage1_tasks", cfg.stage1.n, cfg.stage1.r)
     predictor = DreamerPredictor(cfg.dreamer, encoder.cfg)
     config = {"stage": "stage1", "pairs": str(pairs_path), "encoder": enc_info.get("path"), **cfg.to_dict()}
-    result = fit(Stage1Objective(predictor), ds, cfg.stage1.optim, cfg.run, run_dir, config, val_dataset=vds,
+    result = fit(Stage1Objective(predictor, cfg.stage1.loss), ds, cfg.stage1.optim, cfg.run, run_dir, config, val_dataset=vds,
                  device=device, max_steps=max_steps, progress=progress)
     if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
