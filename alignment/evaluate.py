@@ -80,6 +80,11 @@ def align_eval(pairs_path: str, *, cfg: AlignerConfig | None = None, model_path:
     else:
         cfg = cfg or AlignerConfig()
     only = set(tasks) if tasks else None
+    if only:   # a filter that selects nothing is a mistake, not an empty concatenation deep inside
+        have = {str(t) for t in p.store.meta_table()["task"].tolist()}
+        if only - have:
+            raise ValueError(f"{pairs_path} has no pairs of task(s) {sorted(only - have)}; its tasks: "
+                             f"{', '.join(sorted(have))}")
     src = {e.index: e for e in load_episodes(src_path, cfg.size, tasks=only)}
     tgt = {e.index: e for e in load_episodes(tgt_path, cfg.size, tasks=only)}
     pairs = [p.pair(i) for i in range(p.n_pairs)]

@@ -55,6 +55,13 @@ CASES = [
     ("data retarget --src sawyer --store {d}/panda.zarr --out {d}/panda.zarr --pairs {d}/out_p.zarr",
      "three different paths"),
     ("data render {d}/panda.zarr --size 32 --key state", "rgb_<something>"),
+    ("data align-eval --pairs {d}/pairs.zarr -t nosuchtask", "no pairs of task(s) ['nosuchtask']"),
+    ("data align-eval --pairs {d}/panda.zarr", "not a pairs store"),
+    ("train stage1 --pairs {d}/panda.zarr --encoder {d}/enc --out {d}/out", "not a pairs store"),
+    ("train stage2 --pairs {d}/pairs.zarr --stage0 {d}/nope --stage1 {d}/nope --out {d}/out",
+     "train one with `djepa train stage0`"),
+    ("eval predictor --checkpoint {d}/nope --pairs {d}/pairs.zarr", "train one with `djepa train stage1`"),
+    ("eval world-model --checkpoint {d}/nope --store {d}/panda.zarr", "train one with `djepa train stage0`"),
     # a trained encoder's architecture cannot be overridden (it was silently ignored)
     ("train stage0 --store {d}/panda.zarr --encoder {d}/enc --out {d}/out --set encoder.img_size=32 "
      "--set encoder.depth=2", "--set depth=2 (the encoder has 4)"),
