@@ -355,6 +355,20 @@ class DemoJepaConfig(_Strict):
         return self.model_dump(mode="json")
 
 
+def with_new_defaults(recorded: dict) -> dict:
+    """A recorded config (a run's metadata, an evaluation's run.json: sections keyed as in
+    `DemoJepaConfig.to_dict()`, other keys kept) with the fields added since it was written filled in
+    at their defaults (a new field's default is the behaviour before it existed), so that a run made
+    by an older version still matches; a field it recorded is kept as recorded."""
+    def fill(rec, default):
+        if not isinstance(rec, dict) or not isinstance(default, dict):
+            return rec
+        return {**{k: v for k, v in default.items() if k not in rec},
+                **{k: fill(v, default.get(k)) for k, v in rec.items()}}
+
+    return fill(recorded, DemoJepaConfig().to_dict())
+
+
 def _set_dotted(raw: dict, key: str, value: Any) -> None:
     node = raw
     parts = key.split(".")

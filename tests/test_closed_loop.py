@@ -205,7 +205,7 @@ def test_an_evaluation_written_before_a_plan_field_existed_still_resumes():
     """run.json of an older version lacks fields added since (at their defaults): not a change of
     settings; a real change still is."""
     from demojepa.config import load_config
-    from demojepa.evaluate.imitation import _with_defaults
+    from demojepa.config import with_new_defaults as _with_defaults
 
     cfg = load_config("tiny")
     now = {"world_model": "w", "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json")}

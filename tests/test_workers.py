@@ -81,8 +81,8 @@ def test_one_writer_per_run_directory_and_a_killed_holder_frees_it(tmp_path):
 def test_a_run_recorded_before_a_config_field_existed_still_resumes():
     """fit compares a checkpoint's config with the fields added since filled at their defaults: an
     older run resumes; a recorded value that differs is still a difference."""
-    from demojepa.config import load_config
-    from demojepa.train.loop import _config_diff, with_new_defaults
+    from demojepa.config import load_config, with_new_defaults
+    from demojepa.train.loop import _config_diff
 
     now = {"stage": "stage0", **load_config("tiny").to_dict()}
     old = {**now, "plan": {k: v for k, v in now["plan"].items() if k not in ("gripper", "gripper_toggle")}}

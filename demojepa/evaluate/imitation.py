@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict
+from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict, with_new_defaults
 from demojepa.imitate import GOALS, ImitationError, check_epsilon, demo_motion, step_limit
 
 SUITES = ("grounding", "bridging", "zero_shot")
@@ -247,20 +247,6 @@ def _identity(ctx: Context, delta: int) -> dict:
             "delta": delta, "seed": ctx.seed}
 
 
-def _with_defaults(ident: dict) -> dict:
-    """`ident` with its plan / imitate sections completed by today's defaults, so that a run written
-    before a field existed still matches when that field is left at its default."""
-    from demojepa.config import ImitateConfig, PlanConfig
-
-    out = dict(ident)
-    for key, cls in (("plan", PlanConfig), ("imitate", ImitateConfig)):
-        try:
-            out[key] = cls.model_validate(out[key], strict=False).model_dump(mode="json")
-        except (TypeError, ValueError, KeyError):
-            pass                       # an unknown or invalid section: compared as written
-    return out
-
-
 def _read_done(path: Path) -> dict[str, dict]:
     """Finished rollouts by key; a torn last line (a killed run) is ignored."""
     done = {}
@@ -311,7 +297,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
         ident = _identity(ctx, delta)
         run_file = out / "run.json"
         if run_file.exists():
-            before, now = _with_defaults(json.loads(run_file.read_text())), _with_defaults(ident)
+            before, now = with_new_defaults(json.loads(run_file.read_text())), with_new_defaults(ident)
             diff = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
             if diff:
                 raise ImitationError(f"{out} holds an evaluation with other settings ({', '.join(diff)}); "

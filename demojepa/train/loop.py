@@ -35,7 +35,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from demojepa.checkpoint import (CheckpointError, latest_checkpoint, load_checkpoint, load_optimizer,
                                  load_state_strict, optimizer_tensors, rng_state, save_checkpoint, set_rng_state)
-from demojepa.config import OptimConfig, RunConfig
+from demojepa.config import OptimConfig, RunConfig, with_new_defaults
 from demojepa.data import EpochBatchSampler
 from pipelines.locking import locked_directory
 
@@ -115,20 +115,6 @@ def default_device() -> torch.device:
 
 def _to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
-
-
-def with_new_defaults(stored: dict) -> dict:
-    """A run's recorded config with the fields added to `DemoJepaConfig` since it was written filled
-    in at their defaults (a new field's default is the behaviour before it existed), so a run made by
-    an older version still resumes; a field it recorded is compared as recorded."""
-    from demojepa.config import DemoJepaConfig
-
-    def fill(rec, default):
-        if not isinstance(rec, dict) or not isinstance(default, dict):
-            return rec
-        return {**{k: v for k, v in default.items() if k not in rec}, **{k: fill(v, default.get(k)) for k, v in rec.items()}}
-
-    return fill(stored, DemoJepaConfig().to_dict())
 
 
 def _config_diff(a, b, where="") -> list[str]:

@@ -227,7 +227,7 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
                 "env_version": a.get("package_versions", {}).get("robosuite", ""),
                 "type": 1, "env_kwargs": {"robots": [_robosuite_robot(a.get("robot"))], "control_freq": a.get("fps"),
                                            "camera_names": [camera_name]}}
-    rewards_from = _reward_source(store)
+    rewards_from = _reward_source(store, meta)
     rewards = _all_rewards(store, meta, rewards_from)
     with written_beside(out) as tmp:   # out.partial, moved into place on success, deleted on an error
         frames = 0
@@ -243,9 +243,9 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
                 g.attrs["num_samples"] = n
                 for k in ("task", "variation", "seed", "scene_id"):
                     g.attrs[f"djepa_{k}"] = meta[k][i].item() if hasattr(meta[k][i], "item") else meta[k][i]
-                obs = g.create_group("obs")
+                obs = {}
                 if image_key in keys:
-                    obs.create_dataset(f"{camera_name}_image", data=ep[image_key], compression="gzip", compression_opts=1)
+                    obs[f"{camera_name}_image"] = ep[image_key]
                 if "eef_pose" in ep:  # robosuite's names, for other tools
                     obs["robot0_eef_pos"] = ep["eef_pose"][:, :3].astype(np.float64)
                     q = ep["eef_pose"][:, 3:].astype(np.float64)
@@ -255,15 +255,15 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
                 for k, v in ep.items():  # every other key as obs/djepa_<key>, so import gives it back exactly
                     if k not in (image_key, "action", "sim_state"):
                         obs[f"djepa_{k}"] = v
+                # next_obs (obs one frame ahead, the last repeated): robomimic's SequenceDataset loads it by default
+                for group, arrays in (("obs", obs), ("next_obs", {k: np.concatenate([v[1:], v[-1:]]) for k, v in obs.items()})):
+                    grp = g.create_group(group)
+                    for k, v in arrays.items():
+                        grp.create_dataset(k, data=v, **({"compression": "gzip", "compression_opts": 1} if v.ndim == 4 else {}))
                 if "action" in ep:
                     g["actions"] = ep["action"].astype(np.float64)
                 if "sim_state" in ep:
                     g["states"] = ep["sim_state"]
-                nxt = g.create_group("next_obs")   # robomimic's SequenceDataset loads it by default
-                for k in obs.keys():
-                    v = obs[k][()]
-                    nxt.create_dataset(k, data=np.concatenate([v[1:], v[-1:]]),
-                                       **({"compression": "gzip", "compression_opts": 1} if v.ndim == 4 else {}))
                 g["rewards"] = rewards[i]
                 dones = np.zeros(n, dtype=np.int64)
                 dones[-1] = 1
@@ -300,13 +300,13 @@ def _robosuite_robot(name: str | None) -> str | None:
     return ROBOTS[name].model if name in ROBOTS else name
 
 
-def _reward_source(store) -> str:
+def _reward_source(store, meta: dict) -> str:
     """"success_check": each frame's task check on its restored MuJoCo state (a store we recorded:
     a registry robot, `sim_state`); else "last_frame" (1 on a successful demo's last frame)."""
     from pipelines.robots import ROBOTS
     from pipelines.tasks import all_tasks
 
-    tasks = set(store.meta_table()["task"].tolist())
+    tasks = set(meta["task"].tolist())
     ours = store.attrs.get("robot") in ROBOTS and "sim_state" in store.keys and tasks <= set(all_tasks())
     return "success_check" if ours else "last_frame"
 
@@ -315,9 +315,8 @@ def _all_rewards(store, meta: dict, source: str) -> list[np.ndarray]:
     """Per-episode reward arrays. With "success_check" the episodes are visited scene by scene
     (sorted by task and variation), so each scene is compiled once however the store interleaves them."""
     n_ep = store.n_episodes
-    lengths = [store.episode_slice(i).stop - store.episode_slice(i).start for i in range(n_ep)]
     if source != "success_check":
-        out = [np.zeros(n) for n in lengths]
+        out = [np.zeros(int(n)) for n in meta["length"]]
         for i, r in enumerate(out):
             r[-1] = float(bool(meta["success"][i])) if "success" in meta else 0.0
         return out
