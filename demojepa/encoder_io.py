@@ -135,6 +135,29 @@ def load_with_encoder(path: str | Path, kind: str, build: Callable[[dict, Encode
     return encoder.to(device), model.to(device), meta
 
 
+def check_encoder_overrides(encoder: str | Path, sets: dict) -> None:
+    """`sets` ({encoder field: value}, from `--set encoder.<field>=v`) cannot change a trained encoder:
+    a value other than the `encoder` run's own is a ConfigError (it would be silently ignored, and the
+    run's metadata would record it). V-JEPA 2 weights take img_size / heads from the config: any
+    value goes; a missing or broken encoder is left to the training call to report."""
+    import json
+
+    from demojepa.checkpoint import resolve_model
+    from demojepa.config import ConfigError
+
+    p = Path(encoder)
+    if not sets or p.suffix in VJEPA2_SUFFIXES:
+        return
+    try:
+        found = json.loads(resolve_model(p, "encoder").with_suffix(".json").read_text())["encoder"]
+    except (CheckpointError, OSError, KeyError, ValueError):
+        return
+    diffs = [f"{k}={v!r} (the encoder has {found.get(k)!r})" for k, v in sets.items() if found.get(k) != v]
+    if diffs:
+        raise ConfigError(f"--set {', '.join(diffs)}: the architecture comes from --encoder {encoder}; drop the "
+                          f"--set or train another encoder")
+
+
 def same_weights(a: nn.Module, b: nn.Module) -> bool:
     """Whether two modules hold identical parameters and buffers (e.g. the encoders of two runs)."""
     sa, sb = a.state_dict(), b.state_dict()

@@ -182,3 +182,16 @@ def pairs_summary(path: str | os.PathLike, store: EpisodeStore) -> dict:
     except StoreError as e:
         out["pair_problems"] = [str(e)]
     return out
+
+
+def inspect_store(path: str | os.PathLike, deep: bool = True) -> dict:
+    """`djepa data inspect`: a store's summary (and a pairs store's pair figures), with `healthy` and
+    the `problems` found (layout, metadata, episode_ends, chunk files; with `deep`, every chunk
+    decodes; for pairs, that the pairs match their stores)."""
+    s = EpisodeStore.open(str(path), mode="r")
+    summary = s.summary()
+    problems = s.verify(deep=deep)
+    if is_pairs(s):
+        summary.update(pairs_summary(str(path), s))
+        problems = problems + summary["pair_problems"]
+    return {**summary, "healthy": not problems, "problems": problems}

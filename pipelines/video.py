@@ -142,3 +142,29 @@ def side_by_side(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["write_mp4", "read_video", "contact_sheet", "side_by_side", "sheet_indices"]
+
+
+def episode_video(out_dir: str | os.PathLike, episode: int, *, store: str | None = None, pairs: str | None = None,
+                  key: str = "rgb") -> dict:
+    """An mp4 and a PNG contact sheet in `out_dir` of one episode of `store`, or of one pair of `pairs`
+    (source | target, frame-matched): {"mp4", "png", "frames"}."""
+    from pipelines.pairs import open_pairs
+    from pipelines.store import EpisodeStore
+
+    if (store is None) == (pairs is None):
+        raise ValueError("give either a store or --pairs PAIRS")
+    if pairs is not None:
+        p = open_pairs(pairs)
+        frames, fps, name = side_by_side(*p.frames(episode, key)), float(p.store.attrs.get("fps", 5)), Path(pairs).stem
+    else:
+        s = EpisodeStore.open(store, mode="r")
+        if not 0 <= episode < s.n_episodes:
+            raise ValueError(f"episode must be in 0..{s.n_episodes - 1}, got {episode}")
+        if key not in s.keys:
+            raise ValueError(f"no image key {key!r}; keys: {', '.join(s.keys)}")
+        sl = s.episode_slice(episode)
+        frames, fps, name = s.frames(key, sl.start, sl.stop), float(s.attrs.get("fps", 5)), Path(store).stem
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    stem = Path(out_dir) / f"{name}_{'pair' if pairs is not None else 'ep'}{episode:04d}"
+    return {"mp4": str(write_mp4(f"{stem}.mp4", frames, fps=fps)), "png": str(contact_sheet(f"{stem}.png", frames)),
+            "frames": len(frames)}

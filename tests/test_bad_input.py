@@ -93,7 +93,7 @@ def test_json_summaries_are_strict_json(capsys):
     """A rerun of a finished training has no loss to report: null, not NaN (invalid JSON)."""
     import json
 
-    from cli.app import emit_json
+    from cli.common import emit_json
 
     emit_json({"final_loss": float("nan"), "rates": [1.0, float("inf")], "n": 3})
     out = capsys.readouterr().out

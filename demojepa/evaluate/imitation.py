@@ -85,6 +85,20 @@ def check_methods(methods: list[str], predictor: str | None, meanpool: str | Non
                                  f"{'conv3d' if flag == 'predictor' else 'meanpool'} Dreamer Predictor)")
 
 
+def default_predictor(world_model: str | Path, methods: list[str]) -> str | None:
+    """The `demojepa` predictor when none is given: the world model's run when it holds one (a
+    stage-2 run does), else None (and `check_methods` names the missing flag)."""
+    from demojepa.checkpoint import CheckpointError, resolve_model
+
+    if "demojepa" not in methods:
+        return None
+    try:
+        resolve_model(world_model, "dreamer")
+    except (CheckpointError, OSError, ValueError):
+        return None
+    return str(world_model)
+
+
 def load_models(ctx: Context, device=None) -> dict:
     """Encoder, world model and predictors of the context; all must share one encoder (the goals
     and the world model's latents must live in the same space)."""
@@ -269,6 +283,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
     from pipelines.workers import OrderedPool
 
     suites = suites_of(suite)
+    predictor = predictor or default_predictor(world_model, methods)
     check_methods(methods, predictor, meanpool)
     if episodes < 1:
         raise ImitationError(f"episodes must be >= 1, got {episodes}")

@@ -28,6 +28,9 @@ from demojepa.world_model import WorldModel
 from pipelines.store import EpisodeStore
 
 
+PRETRAINED_ENCODER = "encoder_pretrain"  # where train_stage0 pretrains an encoder when given none
+
+
 def encode_source(encoder: VisionTransformer, source: StoreFrames, device, progress=None) -> torch.Tensor:
     """Latents h = LN(E(o)) of every row of `source`, in order, on the CPU."""
     return encode_in_batches(encoder.to(device), source.all_rows(source.key), device=device, progress=progress)
@@ -71,10 +74,19 @@ class Stage0Objective:
         return out
 
 
-def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_spec: str | Path, *,
+def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_spec: str | Path | None, *,
                  max_steps: int | None = None, device: torch.device | None = None,
                  progress: Callable[[dict], None] | None = None,
-                 encode_progress: Callable[[int, int], None] | None = None) -> FitResult:
+                 encode_progress: Callable[[int, int], None] | None = None,
+                 pretrain_progress: Callable[[dict], None] | None = None) -> FitResult:
+    """Train F_wm on `store`'s play episodes and stage-II demos with the frozen encoder `encoder_spec`
+    (a run directory, its encoder.safetensors or a V-JEPA 2 file; None: pretrain one first on the
+    same store, in `run_dir`/encoder_pretrain, resumable like every run)."""
+    if encoder_spec is None:
+        from demojepa.train.encoder import train_encoder
+
+        encoder_spec = Path(run_dir) / PRETRAINED_ENCODER
+        train_encoder(store, cfg, encoder_spec, progress=pretrain_progress)
     device = device or default_device()
     seed_everything(cfg.run.seed)
     encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
