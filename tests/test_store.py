@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import zarr
 
-from pipelines import store as store_mod
+from pipelines.store import commit as store_commit
 from pipelines.store import (FORMAT, ORIENTATION, EpisodeStore, StoreError, StoreMismatchError,
                              scene_id, verify_store)
 
@@ -154,7 +154,7 @@ def test_resume_after_kill_before_commit(path, monkeypatch):
     def die(*a, **k):
         raise Killed
 
-    monkeypatch.setattr(store_mod, "_commit_value", die)
+    monkeypatch.setattr(store_commit, "commit_value", die)
     with pytest.raises(Killed):
         st.append_episode(*make_episode(2))   # data rows and meta written, episode_ends not
     st.close()                                # the dead process' lock goes with it
@@ -182,7 +182,7 @@ def test_resume_after_kill_before_commit(path, monkeypatch):
 
 def test_kill_during_first_episode(path, monkeypatch):
     st = EpisodeStore.create(path, ATTRS)
-    monkeypatch.setattr(store_mod, "_commit_value", lambda *a, **k: (_ for _ in ()).throw(Killed))
+    monkeypatch.setattr(store_commit, "commit_value", lambda *a, **k: (_ for _ in ()).throw(Killed))
     with pytest.raises(Killed):
         st.append_episode(*make_episode(0))
     st.close()
