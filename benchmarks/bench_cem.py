@@ -81,9 +81,9 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     cfg = load_config(args.config)
     if args.checkpoint:
-        from demojepa.train.stage0 import load_stage0
+        from demojepa.runs import load_world_model
 
-        encoder, wm, _ = load_stage0(args.checkpoint)
+        encoder, wm, _ = load_world_model(args.checkpoint)
     else:
         torch.manual_seed(0)
         encoder = VisionTransformer(cfg.encoder).eval()

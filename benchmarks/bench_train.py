@@ -31,7 +31,8 @@ from demojepa.data import ClipDataset, EpochBatchSampler, StoreFrames, WindowDat
 from demojepa.encoder import VisionTransformer  # noqa: E402
 from demojepa.train.encoder import EncoderObjective  # noqa: E402
 from demojepa.train.loop import make_optimizer  # noqa: E402
-from demojepa.train.stage0 import Stage0Objective, encode_source  # noqa: E402
+from demojepa.latents import encode_source  # noqa: E402
+from demojepa.train.stage0 import Stage0Objective  # noqa: E402
 from demojepa.world_model import WorldModel, integrate_states  # noqa: E402
 from pipelines.store import EpisodeStore  # noqa: E402
 

@@ -12,7 +12,7 @@ scene. With `i = 0` and `z^t = LN(E(o^t))`:
     (with `hold_last`, at the demo's end the loop keeps planning to the last goal until the task
     succeeds or the step limit: the paper's deploy code)
 
-Goal sources (`GOALS`): `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
+Goal sources (the registry `GOAL_SOURCES`, `register_goal_source` adds one): `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
 `demojepa-meanpool` = the same with a mean-pool-fusion predictor; `naive` = `z^s_{i+Delta}` (plan
 straight to the source arm's latent); `oracle` = the paired *target* recording's latent of the
 frame matched to source frame `i + Delta` (privileged: for reference only); `random` = no goal,
@@ -41,9 +41,6 @@ from scipy.spatial.transform import Rotation, Slerp
 from demojepa.config import ImitateConfig
 from demojepa.planning import CEMPlanner
 from demojepa.world_model import energy
-
-GOALS = ("demojepa", "demojepa-meanpool", "naive", "oracle", "random")
-
 
 class ImitationError(ValueError):
     """The inputs cannot make a rollout (wrong task, step limit, missing model); says which."""
@@ -172,6 +169,68 @@ class RandomGoals(GoalSource):
 
     def goal(self, i, z_t):
         return z_t
+
+
+# ---------------------------------------------------------------------- the registry
+@dataclass
+class Prompt:
+    """What a goal source may use in one rollout: the source demo's latents `z_s` (N, tokens, D),
+    Delta, the pair's frame map (target frame -> source frame) and the paired target recording's
+    latents, computed on demand (only the privileged `oracle` reads them)."""
+
+    z_s: torch.Tensor
+    delta: int
+    frame_map: np.ndarray
+    target_latents: Callable[[], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class GoalSpec:
+    """A registered goal source: `build(models, prompt) -> GoalSource`; `model` names the field of
+    `demojepa.runs.Models` it needs (given by the evaluation's flag of that name), if any."""
+
+    name: str
+    build: Callable
+    model: str | None = None
+
+
+GOAL_SOURCES: dict[str, GoalSpec] = {}
+
+
+def register_goal_source(name: str, model: str | None = None):
+    """Decorator: register `build(models, prompt) -> GoalSource` as method `name` of `djepa eval imitate`."""
+    def deco(build):
+        if name in GOAL_SOURCES:
+            raise ValueError(f"goal source {name!r} is registered twice")
+        GOAL_SOURCES[name] = GoalSpec(name, build, model)
+        return build
+
+    return deco
+
+
+@register_goal_source("demojepa", model="predictor")
+def _dreamer(models, prompt: Prompt) -> GoalSource:
+    return DreamerGoals(models.predictor, prompt.z_s, prompt.delta)
+
+
+@register_goal_source("demojepa-meanpool", model="meanpool")
+def _dreamer_meanpool(models, prompt: Prompt) -> GoalSource:
+    return DreamerGoals(models.meanpool, prompt.z_s, prompt.delta)
+
+
+@register_goal_source("naive")
+def _naive(models, prompt: Prompt) -> GoalSource:
+    return NaiveGoals(prompt.z_s, prompt.delta)
+
+
+@register_goal_source("oracle")
+def _oracle(models, prompt: Prompt) -> GoalSource:
+    return OracleGoals(prompt.target_latents(), prompt.frame_map, prompt.delta)
+
+
+@register_goal_source("random")
+def _random(models, prompt: Prompt) -> GoalSource:
+    return RandomGoals()
 
 
 # ---------------------------------------------------------------------- the loop

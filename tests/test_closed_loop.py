@@ -7,7 +7,7 @@ import torch
 
 from demojepa.config import EncoderConfig, ImitateConfig, PlanConfig, WorldModelConfig
 from demojepa.data import split_episodes
-from demojepa.evaluate.imitation import wilson
+from demojepa.evaluate.report import wilson
 from demojepa.imitate import NaiveGoals, imitate
 from demojepa.planning import CEMPlanner
 from demojepa.world_model import WorldModel, integrate_states

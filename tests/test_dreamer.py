@@ -12,8 +12,8 @@ from demojepa.checkpoint import CheckpointError, load_model
 from demojepa.config import SplitConfig, load_config
 from demojepa.data import DataError, PairWindows
 from demojepa.dreamer import DreamerPredictor
-from demojepa.train.stage0 import load_stage0, train_stage0
-from demojepa.train.stage1 import Stage1Objective, load_stage1, train_stage1
+from demojepa.runs import load_dreamer, load_world_model
+from demojepa.train.stage1 import Stage1Objective, train_stage1
 from demojepa.train.stage2 import Stage2Objective, train_stage2
 from pipelines.pairs import PairsError
 from conftest import SMALL
@@ -69,7 +69,7 @@ def test_stage1_loss_falls_trains_only_the_predictor_and_meanpool_shares_the_pat
     result = train_stage1(str(d / "pairs.zarr"), cfg, tmp_path / "s1", d / "s0")
     losses = [r["loss"] for r in result.history]
     assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:3])
-    encoder, predictor, meta = load_stage1(tmp_path / "s1")
+    encoder, predictor, meta = load_dreamer(tmp_path / "s1")
     assert meta["pairs_split"]["val"] and not set(meta["pairs_split"]["val"]) & set(meta["pairs_split"]["train"])
     # gradients reach P only: the encoder is frozen (its latents are inputs)
     predictor.requires_grad_(True)
@@ -86,13 +86,13 @@ def test_stage1_loss_falls_trains_only_the_predictor_and_meanpool_shares_the_pat
 def test_stage2_updates_only_the_world_model_and_exports_what_the_planner_needs(runs, tmp_path):
     d, cfg = runs
     train_stage1(str(d / "pairs.zarr"), load_config("tiny", {**SMALL, "stage1.optim.total": 6}), tmp_path / "s1", d / "s0")
-    _, wm0, _ = load_stage0(d / "s0")
+    _, wm0, _ = load_world_model(d / "s0")
     result = train_stage2(str(d / "pairs.zarr"), cfg, tmp_path / "s2", d / "s0", tmp_path / "s1")
     assert result.steps == 6 and {"plan", "stage0"} <= set(result.history[-1])
-    encoder, wm, meta = load_stage0(tmp_path / "s2")                 # loads like a stage-0 run
+    encoder, wm, meta = load_world_model(tmp_path / "s2")                 # loads like a stage-0 run
     assert any(not torch.equal(a, b) for a, b in zip(wm0.state_dict().values(), wm.state_dict().values()))
-    _, p_before, _ = load_stage1(tmp_path / "s1")
-    _, p_after, _ = load_stage1(tmp_path / "s2")
+    _, p_before, _ = load_dreamer(tmp_path / "s1")
+    _, p_after, _ = load_dreamer(tmp_path / "s2")
     assert all(torch.equal(a, b) for a, b in zip(p_before.state_dict().values(), p_after.state_dict().values()))
     # one step by hand: gradient on F_wm, none on P
     wm.requires_grad_(True)

@@ -13,7 +13,8 @@ from demojepa.checkpoint import CheckpointError, load_model, save_model
 from demojepa.config import load_config
 from demojepa.data import DataError, EpochBatchSampler, StoreFrames, WindowDataset, split_episodes
 from demojepa.train.encoder import train_encoder
-from demojepa.train.stage0 import load_stage0, train_stage0
+from demojepa.runs import load_world_model
+from demojepa.train.stage0 import train_stage0
 from pipelines.store import EpisodeStore
 
 SMALL = {"encoder.img_size": 64, "encoder.embed_dim": 48, "encoder.depth": 2, "encoder.heads": 4,
@@ -104,7 +105,7 @@ def test_stage0_loss_falls_and_the_run_loads(store, encoder_run, tmp_path):
     losses = [r["loss"] for r in result.history]
     assert result.steps == 40
     assert np.mean(losses[-3:]) < 0.8 * np.mean(losses[:3])
-    encoder, wm, meta = load_stage0(run)
+    encoder, wm, meta = load_world_model(run)
     assert meta["split"]["val"] and meta["robot"] == "panda"
     with EpisodeStore.open(store) as s:
         rgb = torch.from_numpy(s.frames("rgb", 0, 1))[None]

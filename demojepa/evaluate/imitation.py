@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict, with_new_defaults
-from demojepa.imitate import GOALS, ImitationError, check_epsilon, demo_motion, step_limit
+from demojepa.evaluate.report import SUITES, summarise, write_reports
+from demojepa.imitate import GOAL_SOURCES, ImitationError, check_epsilon, demo_motion, step_limit
+from demojepa.runs import Models
 
-SUITES = ("grounding", "bridging", "zero_shot")
 SUITE_ALIASES = {"grounding": ("grounding",), "bridging": ("bridging",), "zeroshot": ("zero_shot",),
                  "zero_shot": ("zero_shot",), "all": SUITES}
-PREDICTOR_FLAG = {"demojepa": "predictor", "demojepa-meanpool": "meanpool"}
 
 
 @dataclass(frozen=True)
@@ -77,9 +77,9 @@ def suites_of(name: str) -> tuple[str, ...]:
 
 def check_methods(methods: list[str], predictor: str | None, meanpool: str | None) -> None:
     for m in methods:
-        if m not in GOALS:
-            raise ImitationError(f"unknown method {m!r}; methods: {', '.join(GOALS)}")
-        flag = PREDICTOR_FLAG.get(m)
+        if m not in GOAL_SOURCES:
+            raise ImitationError(f"unknown method {m!r}; methods: {', '.join(GOAL_SOURCES)}")
+        flag = GOAL_SOURCES[m].model
         if flag and not {"predictor": predictor, "meanpool": meanpool}[flag]:
             raise ImitationError(f"method {m!r} needs --{flag} (a stage-1 or stage-2 run with a "
                                  f"{'conv3d' if flag == 'predictor' else 'meanpool'} Dreamer Predictor)")
@@ -99,35 +99,10 @@ def default_predictor(world_model: str | Path, methods: list[str]) -> str | None
     return str(world_model)
 
 
-def load_models(ctx: Context, device=None) -> dict:
-    """Encoder, world model and predictors of the context; all must share one encoder (the goals
-    and the world model's latents must live in the same space)."""
-    import torch
-
-    from demojepa.checkpoint import CheckpointError
-    from demojepa.encoder_io import same_weights
-    from demojepa.train.stage0 import load_stage0
-    from demojepa.train.stage1 import load_stage1
-
-    device = device or torch.device("cpu")
-    encoder, wm, wm_meta = load_stage0(ctx.world_model, device)
-    out = {"encoder": encoder, "world_model": wm, "wm_meta": wm_meta}
-    for name in ("predictor", "meanpool"):
-        path = getattr(ctx, name)
-        if path:
-            enc_p, pred, meta = load_stage1(path, device)
-            if not same_weights(encoder, enc_p):
-                raise CheckpointError(f"the {name} run {path} was trained on another encoder than the world "
-                                      f"model {ctx.world_model}; use the stage-0 run it was trained on (or a "
-                                      f"stage-2 run, which holds both)")
-            out[name], out[f"{name}_meta"] = pred, meta
-    return out
-
-
-def predictor_delta_and_split(models: dict, cfg: DemoJepaConfig) -> tuple[int, SplitConfig]:
+def predictor_delta_and_split(models: Models, cfg: DemoJepaConfig) -> tuple[int, SplitConfig]:
     """Delta = the predictors' `stage1.n` and the task split of their runs (the config's without
     a predictor); predictors trained with different n are refused."""
-    metas = [models[k] for k in ("predictor_meta", "meanpool_meta") if k in models]
+    metas = models.predictor_metas()
     if not metas:
         return cfg.stage1.n, cfg.split
     ns = sorted({int(m["stage1"]["n"]) for m in metas})
@@ -177,6 +152,7 @@ def held_out_jobs(pairs, wm_meta: dict, split: SplitConfig, suites: tuple[str, .
 
 # ---------------------------------------------------------------------- a rollout (worker side)
 def _worker_state(ctx: Context) -> dict:
+    from demojepa.runs import load_models
     from pipelines.episode import SceneCache
     from pipelines.pairs import open_pairs
     from pipelines.workers import worker_cache
@@ -185,7 +161,7 @@ def _worker_state(ctx: Context) -> dict:
     key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.pairs)
     if cache.get("key") != key:
         cache.clear()
-        cache.update(key=key, models=load_models(ctx), pairs=open_pairs(ctx.pairs), scenes=SceneCache())
+        cache.update(key=key, models=load_models(ctx.world_model, ctx.predictor, ctx.meanpool), pairs=open_pairs(ctx.pairs), scenes=SceneCache())
     return cache
 
 
@@ -193,8 +169,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import (DreamerGoals, NaiveGoals, OracleGoals, RandomGoals, TargetArm, demo_epsilon, imitate,
-                                  tracking)
+    from demojepa.imitate import Prompt, TargetArm, demo_epsilon, imitate, tracking
     from demojepa.planning import CEMPlanner
     from pipelines.camera import CameraSpec
 
@@ -205,25 +180,19 @@ def run_job(item: tuple[Context, Job]) -> dict:
     cfg = config_from_dict(ctx.config)
     models, pairs = st["models"], st["pairs"]
     delta, _ = predictor_delta_and_split(models, cfg)
-    encoder, wm = models["encoder"], models["world_model"]
+    encoder, wm = models.encoder, models.world_model
     pair = pairs.pair(job.pair)
     ss = pairs.source.episode_slice(job.source_episode)
     src = pairs.source.frames("rgb", ss.start, ss.stop)
     ts = pairs.target.episode_slice(job.target_episode)
     with torch.inference_mode():
         z_s = encoder.latents(torch.from_numpy(src)[None])[0]
-    if job.method == "demojepa":
-        goals = DreamerGoals(models["predictor"], z_s, delta)
-    elif job.method == "demojepa-meanpool":
-        goals = DreamerGoals(models["meanpool"], z_s, delta)
-    elif job.method == "naive":
-        goals = NaiveGoals(z_s, delta)
-    elif job.method == "oracle":
+
+    def target_latents():
         with torch.inference_mode():
-            z_o = encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
-        goals = OracleGoals(z_o, pair["frame_map"], delta)
-    else:
-        goals = RandomGoals()
+            return encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
+
+    goals = GOAL_SOURCES[job.method].build(models, Prompt(z_s, delta, pair["frame_map"], target_latents))
     t_attrs = pairs.target.attrs
     arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]),
                     camera=CameraSpec.from_attrs(t_attrs["camera"]),
@@ -293,7 +262,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
     # in-process pool of `workers = 1` reuses them
     st = _worker_state(ctx)
     delta, split = predictor_delta_and_split(st["models"], cfg)
-    jobs = held_out_jobs(st["pairs"], st["models"]["wm_meta"], split, suites, methods, episodes, tasks, videos)
+    jobs = held_out_jobs(st["pairs"], st["models"].wm_meta, split, suites, methods, episodes, tasks, videos)
     source = st["pairs"].source
     for j in {j.pair: j for j in jobs}.values():  # the step limit must let every demo finish
         ss = source.episode_slice(j.source_episode)
@@ -303,7 +272,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
 
         ss = source.episode_slice(jobs[0].source_episode)
         with torch.inference_mode():
-            z_s = st["models"]["encoder"].latents(torch.from_numpy(source.frames("rgb", ss.start, ss.stop))[None])[0]
+            z_s = st["models"].encoder.latents(torch.from_numpy(source.frames("rgb", ss.start, ss.stop))[None])[0]
         check_epsilon(cfg.imitate.epsilon, demo_motion(z_s, cfg.plan.distance), cfg.plan.distance)
 
     out = Path(out)
@@ -351,179 +320,3 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
                         "out": str(out)})
         write_reports(out, summary, methods)
     return summary
-
-
-# ---------------------------------------------------------------------- tables
-def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> dict:
-    """Per-task and per-suite success rates, failure reasons, and the sanity checks of the issue."""
-    by = defaultdict(list)
-    for r in records:
-        by[(r["task"], r["method"])].append(r)
-    tasks = sorted({r["task"] for r in records})
-    per_task = {t: {"suite": split.suite(t), **{m: _rate(by[(t, m)]) for m in methods if by[(t, m)]}} for t in tasks}
-    suites = {}
-    for s in SUITES + ("all",):
-        ts = [t for t in tasks if s == "all" or per_task[t]["suite"] == s]
-        if ts:
-            suites[s] = {m: float(np.mean([per_task[t][m]["rate"] for t in ts if m in per_task[t]]))
-                         for m in methods if any(m in per_task[t] for t in ts)}
-    planned = [r for r in records if r.get("energy_first_iter") is not None]
-    sanity = {
-        "energy_decreases_over_cem_iterations": (
-            float(np.mean([r["energy_last_iter"] < r["energy_first_iter"] for r in planned])) if planned else None),
-        "mean_energy_first_vs_last_iteration": (
-            [float(np.mean([r["energy_first_iter"] for r in planned])),
-             float(np.mean([r["energy_last_iter"] for r in planned]))] if planned else None),
-        # fraction of the demo walked through (goal index reached); `random` has no goals, so none
-        "progress_on_successes": _mean([_progress(r) for r in records if r["success"] and r["method"] != "random"]),
-        "progress_on_failures": _mean([_progress(r) for r in records if not r["success"] and r["method"] != "random"]),
-    }
-    per_method = {m: {"progress": None if m == "random" else _mean([_progress(r) for r in rs]),
-                      "distance_mean": _mean([r.get("distance_mean") for r in rs]),
-                      "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")])}
-                  for m in methods if (rs := [r for r in records if r["method"] == m])}
-    if "oracle" in methods and "random" in methods:
-        sanity["oracle_minus_random_per_task"] = {
-            t: per_task[t]["oracle"]["rate"] - per_task[t]["random"]["rate"]
-            for t in tasks if "oracle" in per_task[t] and "random" in per_task[t]}
-    reasons = defaultdict(lambda: defaultdict(int))
-    for r in records:
-        reasons[r["method"]][str(r["reason"]).split(":")[0]] += 1
-    return {"per_task": per_task, "suites": suites, "per_method": per_method, "sanity": sanity,
-            "reasons": {m: dict(v) for m, v in reasons.items()}, "rollouts": len(records),
-            "videos": sorted(r["video"] for r in records if r.get("video"))}
-
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a binomial rate (95 % for z = 1.96); (0, 1) when n = 0."""
-    if n <= 0:
-        return 0.0, 1.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
-
-
-def _rate(rs: list[dict]) -> dict:
-    k = int(sum(r["success"] for r in rs))
-    return {"rate": float(np.mean([r["success"] for r in rs])), "n": len(rs), "successes": k,
-            "wilson95": list(wilson(k, len(rs))),
-            "steps_mean": float(np.mean([r.get("steps", 0) for r in rs])),
-            # the arm against the paired target recording (`imitate.tracking`), median over rollouts
-            "tcp_error_median_mm": _median([r.get("tcp_error_median_mm") for r in rs]),
-            "tcp_error_final_mm": _median([r.get("tcp_error_final_mm") for r in rs])}
-
-
-def _progress(r: dict) -> float | None:
-    """Fraction of the demo walked through: goal index reached / (N - Delta), 1 at the demo's end."""
-    if not r.get("source_length"):
-        return None
-    return min(1.0, r["final_index"] / max(1, r["source_length"] - r["delta"]))
-
-
-def _mean(xs) -> float | None:
-    xs = [x for x in xs if x is not None]
-    return float(np.mean(xs)) if xs else None
-
-
-def _median(xs) -> float | None:
-    xs = [x for x in xs if x is not None]
-    return float(np.median(xs)) if xs else None
-
-
-def _cell(r: dict) -> str:
-    lo, hi = r["wilson95"]
-    return f"{r['rate']:.2f} ({r['successes']}/{r['n']}) [{lo:.2f}, {hi:.2f}]"
-
-
-def markdown_table(summary: dict, methods: list[str]) -> str:
-    """Per-task success rates grouped by suite, with suite averages (paper Tables 2 / 4)."""
-    lines = ["| suite | task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 2)]
-    for s in SUITES:
-        ts = [t for t, v in summary["per_task"].items() if v["suite"] == s]
-        for t in ts:
-            row = summary["per_task"][t]
-            cells = [_cell(row[m]) if m in row else "-" for m in methods]
-            lines.append(f"| {s} | {t} | " + " | ".join(cells) + " |")
-        if ts:
-            avg = summary["suites"][s]
-            lines.append(f"| **{s}** | *average* | " + " | ".join(
-                f"**{avg[m]:.2f}**" if m in avg else "-" for m in methods) + " |")
-    if "all" in summary["suites"]:
-        avg = summary["suites"]["all"]
-        lines.append("| **all** | *average* | " + " | ".join(f"**{avg[m]:.2f}**" if m in avg else "-"
-                                                               for m in methods) + " |")
-    per = summary.get("per_method", {})
-    lines.append("| | seconds per planned action | " + " | ".join(
-        f"{per[m]['seconds_per_step']:.2f}" if per.get(m, {}).get("seconds_per_step") is not None else "-"
-        for m in methods) + " |")
-    lines += ["", "Success rate (successes / rollouts) [Wilson 95 % interval]; suite averages are means of "
-              "the per-task rates.", "",
-              "Tracking of the paired target recording (`imitate.tracking`), median over rollouts: the tool "
-              "position after each step against the recording's at the goal's frame (median over steps) / "
-              "at the end against the recording's last frame, mm:", "",
-              "| task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 1)]
-    for t, row in summary["per_task"].items():
-        lines.append(f"| {t} | " + " | ".join(_mm(row.get(m)) for m in methods) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _mm(r: dict | None) -> str:
-    if not r or r.get("tcp_error_median_mm") is None:
-        return "-"
-    return f"{r['tcp_error_median_mm']:.0f} / {r['tcp_error_final_mm']:.0f}"
-
-
-def write_reports(out: Path, summary: dict, methods: list[str]) -> None:
-    (out / "results.json").write_text(json.dumps(summary, indent=2, default=float))
-    (out / "results.md").write_text(markdown_table(summary, methods))
-    rows = ["suite,task,method,success_rate,successes,rollouts,wilson95_low,wilson95_high,steps_mean"]
-    for t, v in summary["per_task"].items():
-        for m in methods:
-            if m in v:
-                lo, hi = v[m]["wilson95"]
-                rows.append(f"{v['suite']},{t},{m},{v[m]['rate']:.4f},{v[m]['successes']},{v[m]['n']},"
-                            f"{lo:.4f},{hi:.4f},{v[m]['steps_mean']:.1f}")
-    (out / "results.csv").write_text("\n".join(rows) + "\n")
-    bar_plot(out / "success.png", summary["suites"], methods)
-
-
-COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
-
-
-def bar_plot(path: Path, suites: dict[str, dict[str, float]], methods: list[str], size=(720, 360)) -> Path:
-    """Grouped bars: success rate per suite (groups) and method (colours), drawn with Pillow."""
-    from PIL import Image, ImageDraw
-
-    W, H = size
-    img = Image.new("RGB", size, "white")
-    d = ImageDraw.Draw(img)
-    left, right, top, bottom = 50, W - 150, 20, H - 40
-    d.line([(left, top), (left, bottom), (right, bottom)], fill="black")
-    for k in range(6):
-        y = bottom - (bottom - top) * k / 5
-        d.line([(left - 4, y), (left, y)], fill="black")
-        d.text((8, y - 6), f"{k / 5:.1f}", fill="black")
-        d.line([(left + 1, y), (right, y)], fill=(225, 225, 225))
-    groups = list(suites)
-    gw = (right - left) / max(1, len(groups))
-    bw = gw * 0.8 / max(1, len(methods))
-    for g, s in enumerate(groups):
-        x0 = left + g * gw + gw * 0.1
-        for j, m in enumerate(methods):
-            v = suites[s].get(m)
-            if v is None:
-                continue
-            x = x0 + j * bw
-            y = bottom - (bottom - top) * v
-            d.rectangle([x, y, x + bw - 2, bottom], fill=COLOURS[j % len(COLOURS)])
-            d.text((x + bw / 2 - 10, y - 13), f"{v:.2f}", fill="black")
-        d.text((left + g * gw + gw / 2 - 3 * len(s), bottom + 8), s, fill="black")
-    for j, m in enumerate(methods):
-        y = top + 18 * j
-        d.rectangle([right + 15, y, right + 27, y + 12], fill=COLOURS[j % len(COLOURS)])
-        d.text((right + 32, y), m, fill="black")
-    d.text((left, 2), "success rate", fill="black")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    img.save(path)
-    return path

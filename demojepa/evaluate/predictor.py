@@ -25,12 +25,13 @@ from torch.utils.data import default_collate
 from demojepa.config import config_from_dict
 from demojepa.data import DataError
 from demojepa.evaluate.world_model import same_path
-from demojepa.train.stage1 import load_stage1, pair_latents
+from demojepa.latents import pair_latents
+from demojepa.runs import load_dreamer
 
 
 def eval_predictor(checkpoint: str | Path, pairs: str, *, device: torch.device | None = None) -> dict:
     device = device or torch.device("cpu")
-    encoder, predictor, meta = load_stage1(checkpoint, device)
+    encoder, predictor, meta = load_dreamer(checkpoint, device)
     cfg = config_from_dict(meta["config"], f"{checkpoint} (its config)")
     latents = pair_latents(pairs, encoder, cfg, device)
     same = same_path(pairs, meta["pairs"])

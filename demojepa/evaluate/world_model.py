@@ -29,7 +29,8 @@ import torch
 
 from demojepa.config import PlanConfig
 from demojepa.data import DataError, StoreFrames
-from demojepa.train.stage0 import encode_source, load_stage0
+from demojepa.latents import encode_source
+from demojepa.runs import load_world_model
 from demojepa.world_model import energy
 from pipelines.store import EpisodeStore
 
@@ -46,7 +47,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
                      device: torch.device | None = None,
                      progress: Callable[[int, int], None] | None = None) -> dict:
     device = device or torch.device("cpu")
-    encoder, wm, meta = load_stage0(checkpoint, device)
+    encoder, wm, meta = load_world_model(checkpoint, device)
     with EpisodeStore.open(store) as s:
         robot = s.attrs.get("robot")
         n_eps = s.n_episodes

@@ -15,6 +15,7 @@ from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig
 from demojepa.data import ClipDataset, StoreFrames, split_episodes
 from demojepa.pretrain import VJEPA
+from demojepa.runs import ENCODER, encoder_meta
 from demojepa.train.loop import FitResult, is_main_process, fit, seed_everything
 from pipelines.store import EpisodeStore
 
@@ -37,11 +38,6 @@ class EncoderObjective:
         self.module.update_target(progress)
 
 
-def encoder_meta(cfg: DemoJepaConfig, store: str, step: int) -> dict:
-    return {"kind": "encoder", "encoder": cfg.encoder.model_dump(mode="json"), "config": cfg.to_dict(),
-            "store": str(store), "step": step, "source": "djepa train encoder"}
-
-
 def train_encoder(store: str, cfg: DemoJepaConfig, run_dir: str | Path, *, max_steps: int | None = None,
                   device: torch.device | None = None, progress: Callable[[dict], None] | None = None) -> FitResult:
     seed_everything(cfg.run.seed)
@@ -58,13 +54,6 @@ def train_encoder(store: str, cfg: DemoJepaConfig, run_dir: str | Path, *, max_s
     result = fit(objective, ds, cfg.pretrain.optim, cfg.run, run_dir, config, val_dataset=vds,
                  workers=cfg.data.workers, device=device, max_steps=max_steps, progress=progress)
     if result.steps >= result.total_steps and is_main_process():
-        save_model(Path(run_dir) / "encoder", objective.module.target_encoder.state_dict(),
+        save_model(Path(run_dir) / ENCODER, objective.module.target_encoder.state_dict(),
                    encoder_meta(cfg, store, result.steps))
     return result
-
-
-def export_encoder(run_dir: Path, encoder, cfg: DemoJepaConfig, enc_info: dict) -> None:
-    """Save the frozen encoder a later stage used next to that stage's model (self-contained runs)."""
-    save_model(Path(run_dir) / "encoder", encoder.state_dict(),
-               {**encoder_meta(cfg, enc_info.get("store", ""), int(enc_info.get("step", 0))),
-                "encoder": encoder.cfg.model_dump(mode="json"), "source": enc_info.get("source", "djepa")})

@@ -7,7 +7,7 @@ otherwise each batch is encoded on the fly. The loss is teacher-forcing L1 plus
 `rollout_weight` x rollout L1 (`WorldModel.losses`), plus `probe_weight` x the state probe's loss
 when the world model has one. At the end the run directory holds
 `world_model.{safetensors,json}` and `encoder.{safetensors,json}`: everything the evaluation and the
-planner load (`load_stage0`).
+planner load (`demojepa.runs.load_world_model`).
 """
 
 from __future__ import annotations
@@ -17,23 +17,18 @@ from pathlib import Path
 
 import torch
 
-from demojepa.checkpoint import save_model
-from demojepa.config import DemoJepaConfig, WorldModelConfig
+from demojepa.config import DemoJepaConfig
 from demojepa.data import DataError, StoreFrames, WindowDataset, split_episodes
-from demojepa.encoder import VisionTransformer, encode_in_batches
-from demojepa.encoder_io import load_encoder, load_with_encoder
-from demojepa.train.encoder import export_encoder
+from demojepa.encoder import VisionTransformer
+from demojepa.encoder_io import load_encoder
+from demojepa.latents import encode_source
+from demojepa.runs import save_encoder, save_world_model
 from demojepa.train.loop import FitResult, is_main_process, default_device, fit, seed_everything
 from demojepa.world_model import WorldModel
 from pipelines.store import EpisodeStore
 
 
 PRETRAINED_ENCODER = "encoder_pretrain"  # where train_stage0 pretrains an encoder when given none
-
-
-def encode_source(encoder: VisionTransformer, source: StoreFrames, device, progress=None) -> torch.Tensor:
-    """Latents h = LN(E(o)) of every row of `source`, in order, on the CPU."""
-    return encode_in_batches(encoder.to(device), source.all_rows(source.key), device=device, progress=progress)
 
 
 class Stage0Objective:
@@ -119,16 +114,10 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
                  workers=cfg.data.workers, device=device, max_steps=max_steps, progress=progress)
     if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
-        export_encoder(run_dir, encoder, cfg, enc_info)
-        save_model(run_dir / "world_model", wm.state_dict(),
-                   {"kind": "world_model", "world_model": cfg.world_model.model_dump(mode="json"),
+        save_encoder(run_dir, encoder, cfg, enc_info)
+        save_world_model(run_dir, wm,
+                   {"world_model": cfg.world_model.model_dump(mode="json"),
                     "encoder": enc_cfg.model_dump(mode="json"), "stage0": cfg.stage0.model_dump(mode="json"),
                     "config": cfg.to_dict(), "store": str(store), "split": {"train": split.train, "val": split.val},
                     "robot": train.robot, "fps": train.fps, "data_key": cfg.data.key, "step": result.steps})
     return result
-
-
-def load_stage0(path: str | Path, device: torch.device | None = None) -> tuple[VisionTransformer, WorldModel, dict]:
-    """Encoder and world model of a finished stage-0 (or stage-2) run (directory, or `world_model.safetensors`)."""
-    return load_with_encoder(path, "world_model", lambda meta, enc: WorldModel(WorldModelConfig(**meta["world_model"]), enc),
-                             device)

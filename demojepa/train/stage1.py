@@ -13,75 +13,17 @@ and a copy of the encoder.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from demojepa.checkpoint import save_model
-from demojepa.config import DemoJepaConfig, DreamerConfig
-from demojepa.data import DataError, PairWindows, StoreFrames, split_episodes
+from demojepa.config import DemoJepaConfig
+from demojepa.data import DataError, PairWindows
 from demojepa.dreamer import DreamerPredictor
-from demojepa.encoder import VisionTransformer
-from demojepa.encoder_io import load_encoder, load_with_encoder
-from demojepa.train.encoder import export_encoder
+from demojepa.encoder_io import load_encoder
+from demojepa.latents import PairLatents, pair_latents
+from demojepa.runs import save_dreamer, save_encoder
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
-from demojepa.train.stage0 import encode_source
-from pipelines.pairs import open_pairs
-
-
-@dataclass
-class PairLatents:
-    """Latents of every paired episode, and which pairs are train / validation, with their tasks."""
-
-    h_t: torch.Tensor
-    h_s: torch.Tensor
-    pairs: list[tuple[int, int, np.ndarray]]
-    tasks: list[str]
-    train: list[int]
-    val: list[int]
-    states: torch.Tensor | None = None     # target rows' states / actions (stage 2), when the store has them
-    actions: torch.Tensor | None = None
-
-    def windows(self, ids: list[int], n: int, r: int, with_actions: bool = False) -> PairWindows:
-        """Stage-1 (or, `with_actions`, stage-2) samples of the pairs `ids`."""
-        if with_actions and self.actions is None:
-            raise DataError("the pairs' target store has no actions; stage 2 needs the target arm's actions")
-        return PairWindows(self.h_t, self.h_s, [self.pairs[i] for i in ids], n, r,
-                           self.states if with_actions else None, self.actions if with_actions else None)
-
-
-def pair_latents(pairs_path: str, encoder: VisionTransformer, cfg: DemoJepaConfig, device,
-                 progress: Callable[[int, int], None] | None = None) -> PairLatents:
-    pairs = open_pairs(pairs_path)
-    meta = pairs.store.meta_table()
-    n_pairs = pairs.n_pairs
-    if not n_pairs:
-        raise DataError(f"pairs store {pairs_path} holds no pairs")
-    lengths = [pairs.store.episode_slice(i).stop - pairs.store.episode_slice(i).start for i in range(n_pairs)]
-    if max(lengths) <= cfg.stage1.n:
-        raise DataError(f"stage1.n = {cfg.stage1.n} is not shorter than any paired episode "
-                        f"(longest {max(lengths)} frames)")
-    t_eps = [int(e) for e in meta["target_episode"]]
-    # a pair is held out iff its target episode is: the same scenes as stage 0's split of that store
-    held_out = set(split_episodes(pairs.target, cfg.data.val_fraction, cfg.run.seed).val)
-    val = [p for p in range(n_pairs) if t_eps[p] in held_out]
-    train = [p for p in range(n_pairs) if t_eps[p] not in held_out]
-    s_eps = [int(e) for e in meta["source_episode"]]
-    key = cfg.data.key
-    has_actions = "action" in pairs.target.keys
-    t_src = StoreFrames(pairs.target.path, t_eps, key, in_memory=True, need_actions=has_actions)
-    s_src = StoreFrames(pairs.source.path, s_eps, key, in_memory=True, need_actions=False)
-    encoder.check_frames(*t_src.frame_shape[:2])
-    encoder.check_frames(*s_src.frame_shape[:2])
-    h_t = encode_source(encoder, t_src, device, progress)
-    h_s = encode_source(encoder, s_src, device, progress)
-    maps = [pairs.pair(i)["frame_map"] for i in range(n_pairs)]
-    rows = [(int(t_src.offsets[i]), int(s_src.offsets[i]), np.asarray(maps[i])) for i in range(n_pairs)]
-    states = torch.from_numpy(t_src.all_rows("state").astype(np.float32)) if has_actions else None
-    actions = torch.from_numpy(t_src.all_rows("action").astype(np.float32)) if has_actions else None
-    return PairLatents(h_t, h_s, rows, [str(t) for t in meta["task"]], train, val, states, actions)
 
 
 def stage_windows(latents: PairLatents, tasks: tuple[str, ...], field: str, n: int, r: int,
@@ -137,17 +79,11 @@ def train_stage1(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, enco
                  device=device, max_steps=max_steps, progress=progress)
     if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
-        export_encoder(run_dir, encoder, cfg, enc_info)
-        save_model(run_dir / "dreamer", predictor.state_dict(),
-                   {"kind": "dreamer", "dreamer": cfg.dreamer.model_dump(mode="json"),
+        save_encoder(run_dir, encoder, cfg, enc_info)
+        save_dreamer(run_dir, predictor,
+                   {"dreamer": cfg.dreamer.model_dump(mode="json"),
                     "encoder": encoder.cfg.model_dump(mode="json"), "stage1": cfg.stage1.model_dump(mode="json"),
                     "split": cfg.split.model_dump(mode="json"), "config": cfg.to_dict(), "pairs": str(pairs_path),
                     "pairs_split": {"train": latents.train, "val": latents.val}, "data_key": cfg.data.key,
                     "step": result.steps})
     return result
-
-
-def load_stage1(path: str | Path, device: torch.device | None = None) -> tuple[VisionTransformer, DreamerPredictor, dict]:
-    """Encoder and Dreamer Predictor of a finished stage-1 (or stage-2) run."""
-    return load_with_encoder(path, "dreamer", lambda meta, enc: DreamerPredictor(DreamerConfig(**meta["dreamer"]), enc),
-                             device)

@@ -11,18 +11,18 @@ everything the planner needs.
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
 
-from demojepa.checkpoint import CheckpointError, save_model
+from demojepa.checkpoint import CheckpointError
 from demojepa.config import DemoJepaConfig
 from demojepa.encoder_io import same_weights
+from demojepa.latents import pair_latents
+from demojepa.runs import DREAMER, ENCODER, copy_models, load_dreamer, load_world_model, save_world_model
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
-from demojepa.train.stage0 import load_stage0
-from demojepa.train.stage1 import load_stage1, pair_latents, stage_windows
+from demojepa.train.stage1 import stage_windows
 
 
 class Stage2Objective:
@@ -60,8 +60,8 @@ def train_stage2(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, stag
                  encode_progress: Callable[[int, int], None] | None = None) -> FitResult:
     device = device or default_device()
     seed_everything(cfg.run.seed)
-    encoder, wm, wm_meta = load_stage0(stage0, device)
-    enc1, predictor, p_meta = load_stage1(stage1, device)
+    encoder, wm, wm_meta = load_world_model(stage0, device)
+    enc1, predictor, p_meta = load_dreamer(stage1, device)
     if not same_weights(encoder, enc1):
         raise CheckpointError(f"the stage-1 run {stage1} was trained on another encoder than the stage-0 run "
                               f"{stage0}; train stage 1 with --encoder {stage0}")
@@ -78,12 +78,8 @@ def train_stage2(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, stag
                  val_dataset=vds, device=device, max_steps=max_steps, progress=progress)
     if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
-        s0 = Path(stage0) if Path(stage0).is_dir() else Path(stage0).parent
-        s1 = Path(stage1) if Path(stage1).is_dir() else Path(stage1).parent
-        for src in (s0 / "encoder.safetensors", s0 / "encoder.json", s1 / "dreamer.safetensors", s1 / "dreamer.json"):
-            shutil.copyfile(src, run_dir / f".{src.name}.tmp")
-            (run_dir / f".{src.name}.tmp").replace(run_dir / src.name)
-        save_model(run_dir / "world_model", wm.state_dict(),
+        copy_models(run_dir, (stage0, ENCODER), (stage1, DREAMER))
+        save_world_model(run_dir, wm,
                    {**wm_meta, "stage2": cfg.stage2.model_dump(mode="json"), "stage1_run": str(stage1),
                     "stage0_run": str(stage0), "pairs": str(pairs_path), "step": result.steps})
     return result

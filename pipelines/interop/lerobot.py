@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import time
 from fractions import Fraction
 
@@ -33,7 +32,6 @@ import numpy as np
 
 from pipelines.interop.common import (ImportFormatError, ImportSummary, check_robot_name, export_source,
                                       validate_episode, with_actions, write_episodes, written_beside)
-from pipelines.store import EpisodeStore
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000

@@ -33,7 +33,6 @@ from pipelines.interop.common import (ImportFormatError, ImportSummary, check_im
                                       export_source, open_hdf5, read, resample_indices, resize_frames,
                                       state_from_pose, validate_episode, with_actions, write_episodes,
                                       written_beside)
-from pipelines.store import EpisodeStore
 
 EXPORT_MARK = "djepa_store_attrs"  # data attr written by `export_robomimic`
 

@@ -24,7 +24,6 @@ Everything is in the world frame (m, rad, quaternions wxyz).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np

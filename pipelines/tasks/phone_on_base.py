@@ -120,7 +120,6 @@ class PhoneOnBase(Task):
 
     # ------------------------------------------------------------------ plan
     def plan(self, sim) -> list:
-        hz = self.params(sim.scene.variation)["half"][2]
         pos = sim.body_pos("phone")
         yaw = symmetric_yaw(quat_yaw(sim.body_quat("phone")), np.pi)
         # fingertips at least 6 mm above the table, pads on the upper part of the handset

@@ -1,0 +1,76 @@
+"""Latents of stored frames, encoded once by the frozen encoder `E` (h = LN(E(o))): a store's rows
+(`encode_source`) and every paired episode of a pairs store, with the held-out split of the pairs
+(`pair_latents`). Training (stages 0-2) and evaluation read latents through here."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from demojepa.config import DemoJepaConfig
+from demojepa.data import DataError, PairWindows, StoreFrames, split_episodes
+from demojepa.encoder import VisionTransformer, encode_in_batches
+from pipelines.pairs import open_pairs
+
+
+def encode_source(encoder: VisionTransformer, source: StoreFrames, device, progress=None) -> torch.Tensor:
+    """Latents h = LN(E(o)) of every row of `source`, in order, on the CPU."""
+    return encode_in_batches(encoder.to(device), source.all_rows(source.key), device=device, progress=progress)
+
+
+@dataclass
+class PairLatents:
+    """Latents of every paired episode, and which pairs are train / validation, with their tasks."""
+
+    h_t: torch.Tensor
+    h_s: torch.Tensor
+    pairs: list[tuple[int, int, np.ndarray]]
+    tasks: list[str]
+    train: list[int]
+    val: list[int]
+    states: torch.Tensor | None = None     # target rows' states / actions (stage 2), when the store has them
+    actions: torch.Tensor | None = None
+
+    def windows(self, ids: list[int], n: int, r: int, with_actions: bool = False) -> PairWindows:
+        """Stage-1 (or, `with_actions`, stage-2) samples of the pairs `ids`."""
+        if with_actions and self.actions is None:
+            raise DataError("the pairs' target store has no actions; stage 2 needs the target arm's actions")
+        return PairWindows(self.h_t, self.h_s, [self.pairs[i] for i in ids], n, r,
+                           self.states if with_actions else None, self.actions if with_actions else None)
+
+
+def pair_latents(pairs_path: str, encoder: VisionTransformer, cfg: DemoJepaConfig, device,
+                 progress: Callable[[int, int], None] | None = None) -> PairLatents:
+    """Latents of both sides of every pair; a pair is held out iff its target episode is in the
+    validation split of the target store (the same scenes as stage 0 holds out)."""
+    pairs = open_pairs(pairs_path)
+    meta = pairs.store.meta_table()
+    n_pairs = pairs.n_pairs
+    if not n_pairs:
+        raise DataError(f"pairs store {pairs_path} holds no pairs")
+    lengths = [pairs.store.episode_slice(i).stop - pairs.store.episode_slice(i).start for i in range(n_pairs)]
+    if max(lengths) <= cfg.stage1.n:
+        raise DataError(f"stage1.n = {cfg.stage1.n} is not shorter than any paired episode "
+                        f"(longest {max(lengths)} frames)")
+    t_eps = [int(e) for e in meta["target_episode"]]
+    # a pair is held out iff its target episode is: the same scenes as stage 0's split of that store
+    held_out = set(split_episodes(pairs.target, cfg.data.val_fraction, cfg.run.seed).val)
+    val = [p for p in range(n_pairs) if t_eps[p] in held_out]
+    train = [p for p in range(n_pairs) if t_eps[p] not in held_out]
+    s_eps = [int(e) for e in meta["source_episode"]]
+    key = cfg.data.key
+    has_actions = "action" in pairs.target.keys
+    t_src = StoreFrames(pairs.target.path, t_eps, key, in_memory=True, need_actions=has_actions)
+    s_src = StoreFrames(pairs.source.path, s_eps, key, in_memory=True, need_actions=False)
+    encoder.check_frames(*t_src.frame_shape[:2])
+    encoder.check_frames(*s_src.frame_shape[:2])
+    h_t = encode_source(encoder, t_src, device, progress)
+    h_s = encode_source(encoder, s_src, device, progress)
+    maps = [pairs.pair(i)["frame_map"] for i in range(n_pairs)]
+    rows = [(int(t_src.offsets[i]), int(s_src.offsets[i]), np.asarray(maps[i])) for i in range(n_pairs)]
+    states = torch.from_numpy(t_src.all_rows("state").astype(np.float32)) if has_actions else None
+    actions = torch.from_numpy(t_src.all_rows("action").astype(np.float32)) if has_actions else None
+    return PairLatents(h_t, h_s, rows, [str(t) for t in meta["task"]], train, val, states, actions)

@@ -1,0 +1,120 @@
+"""The run directory: what each stage leaves behind, and loading it back.
+
+A finished run is self-contained: the models it trained or fine-tuned, and the frozen encoder `E`
+they were trained on, side by side, each as `<name>.safetensors` + `<name>.json`:
+
+    encoder run   encoder.*
+    stage 0       encoder.*  world_model.*           (F_wm)
+    stage 1       encoder.*  dreamer.*               (P_theta)
+    stage 2       encoder.*  world_model.*  dreamer.* (F_wm fine-tuned, P_theta frozen: all the planner needs)
+
+Training checkpoints (`ckpt_*`, resumable) live in the same directory (`demojepa.train.loop`).
+Evaluations and the planner read runs only through this module: `load_world_model`,
+`load_dreamer`, `load_models` (a typed container of everything a closed-loop rollout needs).
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from demojepa.checkpoint import CheckpointError, save_model
+from demojepa.config import DemoJepaConfig, DreamerConfig, WorldModelConfig
+from demojepa.encoder import VisionTransformer
+from demojepa.encoder_io import load_with_encoder, same_weights
+
+ENCODER, WORLD_MODEL, DREAMER = "encoder", "world_model", "dreamer"
+
+
+def run_root(path: str | Path) -> Path:
+    """The run directory of `path` (a run directory, or one of its model files)."""
+    p = Path(path)
+    return p if p.is_dir() else p.parent
+
+
+def encoder_meta(cfg: DemoJepaConfig, store: str, step: int) -> dict:
+    """The JSON beside an encoder trained by `djepa train encoder` on `store`."""
+    return {"kind": "encoder", "encoder": cfg.encoder.model_dump(mode="json"), "config": cfg.to_dict(),
+            "store": str(store), "step": step, "source": "djepa train encoder"}
+
+
+def save_encoder(run_dir: str | Path, encoder: VisionTransformer, cfg: DemoJepaConfig, enc_info: dict) -> None:
+    """Save the frozen encoder a later stage used next to that stage's model (self-contained runs)."""
+    save_model(Path(run_dir) / ENCODER, encoder.state_dict(),
+               {**encoder_meta(cfg, enc_info.get("store", ""), int(enc_info.get("step", 0))),
+                "encoder": encoder.cfg.model_dump(mode="json"), "source": enc_info.get("source", "djepa")})
+
+
+def save_world_model(run_dir: str | Path, wm: torch.nn.Module, meta: dict) -> Path:
+    return save_model(Path(run_dir) / WORLD_MODEL, wm.state_dict(), {"kind": WORLD_MODEL, **meta})
+
+
+def save_dreamer(run_dir: str | Path, predictor: torch.nn.Module, meta: dict) -> Path:
+    return save_model(Path(run_dir) / DREAMER, predictor.state_dict(), {"kind": DREAMER, **meta})
+
+
+def copy_models(run_dir: str | Path, *sources: tuple[str | Path, str]) -> None:
+    """Copy model `name` (both files) of each (run, name) in `sources` into `run_dir`, each file
+    written beside and renamed (a killed copy leaves no half file)."""
+    run_dir = Path(run_dir)
+    for run, name in sources:
+        for suffix in (".safetensors", ".json"):
+            src = run_root(run) / f"{name}{suffix}"
+            tmp = run_dir / f".{src.name}.tmp"
+            shutil.copyfile(src, tmp)
+            tmp.replace(run_dir / src.name)
+
+
+def load_world_model(path: str | Path, device: torch.device | None = None):
+    """(encoder, F_wm, meta) of a finished stage-0 or stage-2 run (directory, or `world_model.safetensors`)."""
+    from demojepa.world_model import WorldModel
+
+    return load_with_encoder(path, WORLD_MODEL,
+                             lambda meta, enc: WorldModel(WorldModelConfig(**meta["world_model"]), enc), device)
+
+
+def load_dreamer(path: str | Path, device: torch.device | None = None):
+    """(encoder, P_theta, meta) of a finished stage-1 or stage-2 run."""
+    from demojepa.dreamer import DreamerPredictor
+
+    return load_with_encoder(path, DREAMER,
+                             lambda meta, enc: DreamerPredictor(DreamerConfig(**meta["dreamer"]), enc), device)
+
+
+@dataclass
+class Models:
+    """Everything a closed-loop rollout may need, loaded once per process: `E`, `F_wm` and the
+    Dreamer Predictors (conv3d `predictor`, mean-pool `meanpool`), with each run's JSON."""
+
+    encoder: VisionTransformer
+    world_model: torch.nn.Module
+    wm_meta: dict
+    predictor: torch.nn.Module | None = None
+    predictor_meta: dict | None = None
+    meanpool: torch.nn.Module | None = None
+    meanpool_meta: dict | None = None
+
+    def predictor_metas(self) -> list[dict]:
+        return [m for m in (self.predictor_meta, self.meanpool_meta) if m is not None]
+
+
+def load_models(world_model: str | Path, predictor: str | Path | None = None, meanpool: str | Path | None = None,
+                device: torch.device | None = None) -> Models:
+    """The world model's run and the predictors' runs; all must share one encoder (the goals and the
+    world model's latents must live in the same space)."""
+    device = device or torch.device("cpu")
+    encoder, wm, wm_meta = load_world_model(world_model, device)
+    models = Models(encoder, wm, wm_meta)
+    for name, path in (("predictor", predictor), ("meanpool", meanpool)):
+        if path:
+            enc_p, pred, meta = load_dreamer(path, device)
+            if not same_weights(encoder, enc_p):
+                raise CheckpointError(f"the {name} run {path} was trained on another encoder than the world "
+                                      f"model {world_model}; use the stage-0 run it was trained on (or a "
+                                      f"stage-2 run, which holds both)")
+            setattr(models, name, pred)
+            setattr(models, f"{name}_meta", meta)
+    return models
