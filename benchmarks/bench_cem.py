@@ -27,7 +27,7 @@ import torch
 import demojepa.layers
 from demojepa.config import load_config
 from demojepa.encoder import VisionTransformer
-from demojepa.planning import CEMPlanner
+from demojepa.cem import CEMPlanner
 from demojepa.world_model import WorldModel
 
 

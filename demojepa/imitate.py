@@ -39,7 +39,7 @@ import torch
 from scipy.spatial.transform import Rotation, Slerp
 
 from demojepa.config import ImitateConfig
-from demojepa.planning import CEMPlanner
+from demojepa.cem import CEMPlanner
 from demojepa.world_model import energy
 
 class ImitationError(ValueError):

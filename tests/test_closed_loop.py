@@ -9,7 +9,7 @@ from demojepa.config import EncoderConfig, ImitateConfig, PlanConfig, WorldModel
 from demojepa.data import split_episodes
 from demojepa.evaluate.report import wilson
 from demojepa.imitate import NaiveGoals, imitate
-from demojepa.planning import CEMPlanner
+from demojepa.cem import CEMPlanner
 from demojepa.world_model import WorldModel, integrate_states
 from pipelines.store import EpisodeStore
 

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from demojepa.config import ImitateConfig, PlanConfig
 from demojepa.imitate import ImitationError, NaiveGoals, OracleGoals, TargetArm, imitate, step_limit
-from demojepa.planning import CEMPlanner, project
+from demojepa.cem import CEMPlanner, project
 from demojepa.world_model import energy
 
 N_TOK, DIM = 4, 6

@@ -7,7 +7,7 @@ import torch
 from demojepa.config import ConfigError, load_config
 from demojepa.encoder import VisionTransformer
 from demojepa.encoder_io import load_encoder, load_vjepa2, save_vjepa2
-from demojepa.pretrain import VJEPA, tube_masks
+from demojepa.vjepa import VJEPA, tube_masks
 from demojepa.world_model import WorldModel, frame_causal_mask, integrate_states
 from pipelines.actions import actions_from_states, apply_action
 

@@ -170,7 +170,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     import torch
 
     from demojepa.imitate import Prompt, TargetArm, demo_epsilon, imitate, tracking
-    from demojepa.planning import CEMPlanner
+    from demojepa.cem import CEMPlanner
     from pipelines.camera import CameraSpec
 
     ctx, job = item

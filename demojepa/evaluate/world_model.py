@@ -153,7 +153,7 @@ def plan_to_recorded(wm, h, states, actions, rows, plan_cfg, n: int, rng, device
     (mm) the planned translation over H steps is from the recorded one (against the recorded motion
     itself), and how often CEM's plan scores a lower energy than the recorded actions (the model
     preferring other actions than the demonstration's)."""
-    from demojepa.planning import CEMPlanner
+    from demojepa.cem import CEMPlanner
 
     H = plan_cfg.horizon
     pick = rows[np.sort(rng.choice(len(rows), size=min(n, len(rows)), replace=False))]

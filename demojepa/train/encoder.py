@@ -1,4 +1,4 @@
-"""`djepa train encoder`: V-JEPA pretraining of `E` on a store's frames (`demojepa.pretrain`).
+"""`djepa train encoder`: V-JEPA pretraining of `E` on a store's frames (`demojepa.vjepa`).
 
 The run directory holds the training checkpoints, logs and, at the end, `encoder.safetensors` +
 `encoder.json`: the EMA target encoder, the `E` every later stage loads frozen.
@@ -14,7 +14,7 @@ import torch
 from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig
 from demojepa.data import ClipDataset, StoreFrames, split_episodes
-from demojepa.pretrain import VJEPA
+from demojepa.vjepa import VJEPA
 from demojepa.runs import ENCODER, encoder_meta
 from demojepa.train.loop import FitResult, is_main_process, fit, seed_everything
 from pipelines.store import EpisodeStore
