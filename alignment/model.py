@@ -22,11 +22,14 @@ cycle-consistent). The state is a training target only; alignment sees frames.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+from pydantic import ValidationError, model_validator
 from torch import nn
+
+from pipelines.config import Config
 
 
 STATE_DIM = 4  # tool xyz + gripper
@@ -35,8 +38,7 @@ STATE_DIM = 4  # tool xyz + gripper
 ALIGNMENT_FIELDS = ("context", "progress_cost", "state_cost", "step_penalty")
 
 
-@dataclass
-class AlignerConfig:
+class AlignerConfig(Config):
     """Model, loss and optimiser settings (saved with the checkpoint)."""
 
     size: int = 64  # input frames are size x size (64: the small objects of stack / lift stay visible)
@@ -58,11 +60,9 @@ class AlignerConfig:
     lr: float = 3e-3  # Adam learning rate at the first step ...
     lr_final: float = 3e-4  # ... falling to this one at the last (cosine)
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    def check(self) -> "AlignerConfig":
-        """Raise ValueError naming the first field out of range."""
+    @model_validator(mode="after")
+    def _check(self):
+        """Raise naming the first field out of range."""
         bad = {"size": self.size < 16, "dim": self.dim < 2, "width": self.width < 8, "temperature": self.temperature <= 0,
                "mixture": self.mixture < 1, "window": self.window < 1 or self.window % 2 == 0, "context": self.context < 0,
                "same_arm": not 0 <= self.same_arm <= 1}
@@ -76,23 +76,23 @@ class AlignerConfig:
                                  "same_arm in [0, 1], weights and costs >= 0)")
         return self
 
-    def replace(self, overrides: dict) -> "AlignerConfig":
-        """A copy with `overrides` {field: value} applied (values converted to the field's type)."""
-        fields = self.to_dict()
-        out = dict(fields)
-        for k, v in overrides.items():
+    def replace(self, overrides: dict, where: str = "aligner settings") -> "AlignerConfig":
+        """A copy with `overrides` {field: value} applied ("32", "false" from a command line converted to
+        the field's type); a ValueError names the field."""
+        fields = list(type(self).model_fields)
+        for k in overrides:
             if k not in fields:
                 raise ValueError(f"unknown aligner setting {k!r}; settings: {', '.join(fields)}")
-            kind = type(fields[k])
-            if kind is bool and isinstance(v, str):
-                if v.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(f"aligner setting {k} expects true or false, got {v!r}")
-                v = v.lower() in ("true", "1")
-            try:
-                out[k] = kind(v)
-            except (TypeError, ValueError):
-                raise ValueError(f"aligner setting {k} expects a {kind.__name__}, got {v!r}") from None
-        return AlignerConfig(**out).check()
+        try:
+            return type(self).model_validate({**self.model_dump(), **overrides})
+        except ValidationError as e:
+            err = e.errors()[0]
+            k = str(err["loc"][0]) if err["loc"] else ""
+            if k in overrides:
+                kind = type(self).model_fields[k].annotation
+                raise ValueError(f"aligner setting {k} expects a {getattr(kind, '__name__', kind)}, got "
+                                 f"{overrides[k]!r}") from None
+            raise ValueError(str(err["ctx"]["error"]) if "ctx" in err else err["msg"]) from None
 
 
 class FrameEncoder(nn.Module):

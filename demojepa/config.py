@@ -17,18 +17,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic import ConfigDict, model_validator
+
+from pipelines.config import Config, ConfigError, load_config as _load
+
+__all__ = ["ConfigError", "DemoJepaConfig", "config_from_dict", "load_config", "with_new_defaults"]
 
 PRESET_DIR = Path(__file__).resolve().parents[1] / "configs" / "model"
 PRESETS = ("tiny", "base", "paper")
 
 
-class ConfigError(ValueError):
-    """A config file or override is invalid; the message names the field."""
+class _Strict(Config):
+    """Training configs are strict (no "32" for 32: a YAML typo is an error) and frozen."""
 
-
-class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
@@ -351,8 +352,6 @@ class DemoJepaConfig(_Strict):
             raise ValueError(f"pretrain.frames ({self.pretrain.frames}) must be a multiple of encoder.tubelet")
         return self
 
-    def to_dict(self) -> dict:
-        return self.model_dump(mode="json")
 
 
 def with_new_defaults(recorded: dict) -> dict:
@@ -369,62 +368,10 @@ def with_new_defaults(recorded: dict) -> dict:
     return fill(recorded, DemoJepaConfig().to_dict())
 
 
-def _set_dotted(raw: dict, key: str, value: Any) -> None:
-    node = raw
-    parts = key.split(".")
-    for p in parts[:-1]:
-        node = node.setdefault(p, {})
-        if not isinstance(node, dict):
-            raise ConfigError(f"override {key!r}: {p!r} is not a section")
-    node[parts[-1]] = value
-
-
-def _lists_to_tuples(x):
-    if isinstance(x, dict):
-        return {k: _lists_to_tuples(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return tuple(_lists_to_tuples(v) for v in x)
-    return x
-
-
-def _format(err: ValidationError, where: str) -> str:
-    lines = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-after"))
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown field"
-        lines.append(f"{loc or '(config)'}: {msg}")
-    return f"{where}: " + "; ".join(lines)
-
-
 def config_from_dict(raw: dict, where: str = "config") -> DemoJepaConfig:
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{where}: expected a mapping of config sections")
-    try:
-        return DemoJepaConfig.model_validate(_lists_to_tuples(raw))
-    except ValidationError as e:
-        raise ConfigError(_format(e, where)) from None
+    return DemoJepaConfig.from_dict(raw, where)
 
 
 def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> DemoJepaConfig:
     """A preset name (`tiny`, `base`, `paper`) or a YAML path, plus dotted overrides."""
-    path = Path(name_or_path)
-    if str(name_or_path) in PRESETS:
-        path = PRESET_DIR / f"{name_or_path}.yaml"
-    elif not path.is_file():
-        raise ConfigError(f"config {name_or_path!r} is neither a preset ({', '.join(PRESETS)}) nor a file")
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: cannot be read as a YAML config ({e})") from None
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: expected a mapping of config sections")
-    cfg = config_from_dict(raw, str(path))     # the file's own errors are blamed on the file ...
-    if not overrides:
-        return cfg
-    for k, v in overrides.items():
-        _set_dotted(raw, k, v)
-    return config_from_dict(raw, f"--set {', '.join(overrides)}")   # ... and the overrides' on --set
+    return _load(DemoJepaConfig, name_or_path, overrides, {p: PRESET_DIR / f"{p}.yaml" for p in PRESETS})
