@@ -56,7 +56,7 @@ class TargetArm:
                  cfg: ImitateConfig, cache=None):
         from pipelines.episode import SceneCache, reset_scene, scene_rng
         from pipelines.render import apply_camera
-        from pipelines.retarget.tracker import IKTracker
+        from pipelines.ik import IKTracker
         from pipelines.sim import CONTROL_HZ, Sim
         from pipelines.tasks import get_task
 

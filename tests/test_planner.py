@@ -3,7 +3,7 @@ import pytest
 
 from conftest import InlineTask
 from pipelines.planner.execute import run_plan
-from pipelines.planner.ik import IKSolver
+from pipelines.ik import IKSolver
 from pipelines.planner.kinematics import Kinematics
 from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pose
 from pipelines.planner.rrt import plan_path

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipelines.planner.ik import IKSolver, solve_with_restarts
+from pipelines.ik import IKSolver, solve_with_restarts
 from pipelines.planner.kinematics import Kinematics
 from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose, Step, resolve
 from pipelines.planner.rrt import plan_path

@@ -4,8 +4,8 @@ Given the target's control-rate TCP trajectory (`tcp_track`, see `pipelines.epis
 
 1. Map it into the source arm's grip-site poses through the two tool frames (`calibration`), so the
    source grasps where the target grasped; the gripper command (closing fraction) carries over as is.
-2. Place the source base: solve the whole trajectory kinematically with the tracker (`tracker`) at
-   the arm's default place; if any pose stays out of reach, try nearby base offsets
+2. Place the source base: solve the whole trajectory kinematically with the tracker
+   (`pipelines.ik.IKTracker`) at the arm's default place; if any pose stays out of reach, try nearby base offsets
    (`BASE_OFFSETS`) and keep the first that reaches every pose.
 3. Reset the scene from the same seed with the source arm at the IK solution of the first pose, and
    run the physics: during every control period the joint servo targets ramp (first-order hold,
@@ -30,12 +30,11 @@ import numpy as np
 
 from pipelines.camera import CameraSpec
 from pipelines.episode import Recorder, SceneCache, reset_scene, scene_rng
-from pipelines.planner.ik import IKSolver, solve_with_restarts
+from pipelines.ik import IKSolver, IKTracker, solve_with_restarts
 from pipelines.planner.kinematics import Kinematics
 from pipelines.planner.plan import Pose
 from pipelines.render import apply_camera
 from pipelines.retarget.calibration import measured_tool_frame, pose_error, tool_frame
-from pipelines.retarget.tracker import IKTracker
 from pipelines.scene import set_base_offset
 from pipelines.sim import CONTROL_HZ, Sim
 from pipelines.tasks import get_task
