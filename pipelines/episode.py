@@ -1,4 +1,5 @@
-"""One demonstration: build the scene `(task, variation, seed)`, plan, execute and record it.
+"""One episode: build the scene `(task, variation, seed)`, plan, execute and record it (a task
+demonstration, or a play episode planned by `pipelines.play`).
 
 Recording happens at `fps` (default 5) while control runs at 20 Hz; only recorded frames are
 rendered. Per recorded frame: `rgb`, `state` and `action` (DESIGN.md conventions), `joint_pos`,
@@ -21,6 +22,7 @@ import numpy as np
 from pipelines.actions import actions_from_states
 from pipelines.camera import CameraSpec
 from pipelines.planner.execute import Timing, run_plan
+from pipelines.play import MIN_FRAMES, PLAY_STREAM, play_plan
 from pipelines.render import FrameRenderer, apply_camera
 from pipelines.scene import Scene, build_scene
 from pipelines.sim import CONTROL_HZ, Sim
@@ -104,7 +106,7 @@ class SceneCache:
             old, _ = self._scenes.popitem(last=False)
             for rkey in [k for k in self._renderers if k[:3] == old]:
                 self._renderers.pop(rkey).close()
-        self._scenes[key] = build_scene(robot, task, variation)
+        self._scenes[key] = build_scene(robot, get_task(task), variation)
         return self._scenes[key]
 
     def renderer(self, scene: Scene, width: int, height: int) -> FrameRenderer:
@@ -229,10 +231,8 @@ def episode_arrays(recorder: Recorder, camera: CameraSpec) -> dict[str, np.ndarr
 def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> EpisodeResult:
     """Plan and execute one demonstration, recording it; failures come back with a reason.
 
-    A play spec (`spec.kind == "play"`) is recorded by `pipelines.play.record_play_episode`."""
+    A play spec (`spec.kind == "play"`) is recorded by `record_play_episode`."""
     if spec.kind == "play":
-        from pipelines.play import record_play_episode
-
         return record_play_episode(spec, cache, render)
     if spec.kind != "demo":
         raise ValueError(f"episode kind must be one of {KINDS}, got {spec.kind!r}")
@@ -258,3 +258,28 @@ def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: b
         return EpisodeResult(spec, False, "task_not_solved", None, sim.time - t0)
     data = episode_arrays(recorder, camera)
     return EpisodeResult(spec, True, "", data, sim.time - t0, len(data["state"]), task_success=True)
+
+
+def record_play_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> EpisodeResult:
+    """Build (`pipelines.play.play_plan`), execute and record one play episode of the scene of `spec`
+    (`spec.kind == "play"`).
+
+    Kept (`success=True` on the result: the episode is usable) when it has at least MIN_FRAMES frames;
+    `reason` is then "" if the whole plan ran, else the failure that ended it early; `task_success` is
+    the task's check at the end. Too short: `success=False`, reason `too_short:<why it ended>`."""
+    task, sim, camera, renderer = start_episode(spec, cache, render)
+    recorder = Recorder(sim, renderer, task.objects, CONTROL_HZ // spec.fps)
+    recorder.record()
+    play_rng = scene_rng(spec.task, spec.variation, spec.seed, PLAY_STREAM)
+    plan_rng = scene_rng(spec.task, spec.variation, spec.seed, 2)
+    timing = Timing.randomized(plan_rng) if spec.timing_random else Timing()
+    t0 = sim.time
+    steps, _ = play_plan(sim, task, play_rng)
+    result = run_plan(sim, steps, rng=plan_rng, timing=timing, on_control=recorder.on_control,
+                      max_seconds=spec.max_seconds)
+    record_tail(sim, recorder)
+    n = len(recorder.frames["state"])
+    if n < MIN_FRAMES:
+        return EpisodeResult(spec, False, f"too_short:{result.reason}", None, sim.time - t0, n)
+    data = episode_arrays(recorder, camera)
+    return EpisodeResult(spec, True, result.reason, data, sim.time - t0, n, task_success=bool(task.success(sim)))

@@ -12,10 +12,11 @@ on purpose. A play episode is built from 3-6 *segments*, the mix drawn from the 
 * `grasp`: open, descend onto an object, close, lift, sometimes release.
 
 Segments are the planner's own steps (`pipelines.planner.plan`); targets near objects are read when
-their segment starts (an object another segment moved is found where it lies). Recording is exactly
-that of demos (`pipelines.episode`: same Recorder, arrays, action = state delta). A step that fails
-(unreachable IK, collision, no path, time-out) ends the episode early; the episode is kept when it
-has at least `MIN_FRAMES` recorded frames. Its `success` is the task's own check at the end.
+their segment starts (an object another segment moved is found where it lies). This module builds
+the plan (`play_plan`); recording is exactly that of demos (`pipelines.episode.record_play_episode`:
+same Recorder, arrays, action = state delta). A step that fails (unreachable IK, collision, no
+path, time-out) ends the episode early; the episode is kept when it has at least `MIN_FRAMES`
+recorded frames. Its `success` is the task's own check at the end.
 
 Play scenes are `(task, variation, seed)` scenes like demos but with seeds from a separate range
 (`play_seed`), so a play scene never coincides with a demo scene (evaluation holds demo scenes out).
@@ -26,9 +27,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipelines.episode import (CONTROL_HZ, EpisodeResult, EpisodeSpec, Recorder, SceneCache, episode_arrays,
-                               record_tail, scene_rng, start_episode)
-from pipelines.planner.execute import Timing, run_plan
 from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause, Pose, Step, resolve
 from pipelines.scene import TABLE_TOP_Z
 from pipelines.tasks.base import down_quat
@@ -251,28 +249,3 @@ def play_plan(sim, task, rng: np.random.Generator) -> tuple[list[Step], list[str
         if rng.random() < 0.3:
             steps.append(Pause(float(rng.uniform(0.2, 0.8)), label="play-pause"))
     return steps, names
-
-
-# ---------------------------------------------------------------------- recording
-def record_play_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> EpisodeResult:
-    """Build, execute and record one play episode of the scene of `spec` (`spec.kind == "play"`).
-
-    Kept (`success=True` on the result: the episode is usable) when it has at least MIN_FRAMES frames;
-    `reason` is then "" if the whole plan ran, else the failure that ended it early; `task_success` is
-    the task's check at the end. Too short: `success=False`, reason `too_short:<why it ended>`."""
-    task, sim, camera, renderer = start_episode(spec, cache, render)
-    recorder = Recorder(sim, renderer, task.objects, CONTROL_HZ // spec.fps)
-    recorder.record()
-    play_rng = scene_rng(spec.task, spec.variation, spec.seed, PLAY_STREAM)
-    plan_rng = scene_rng(spec.task, spec.variation, spec.seed, 2)
-    timing = Timing.randomized(plan_rng) if spec.timing_random else Timing()
-    t0 = sim.time
-    steps, _ = play_plan(sim, task, play_rng)
-    result = run_plan(sim, steps, rng=plan_rng, timing=timing, on_control=recorder.on_control,
-                      max_seconds=spec.max_seconds)
-    record_tail(sim, recorder)
-    n = len(recorder.frames["state"])
-    if n < MIN_FRAMES:
-        return EpisodeResult(spec, False, f"too_short:{result.reason}", None, sim.time - t0, n)
-    data = episode_arrays(recorder, camera)
-    return EpisodeResult(spec, True, result.reason, data, sim.time - t0, n, task_success=bool(task.success(sim)))

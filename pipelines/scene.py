@@ -64,13 +64,15 @@ class Scene:
 
 
 def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
-    """Compose and compile the scene of `task` (a `Task` or its name) for `robot`."""
+    """Compose and compile the scene of `task` (a `pipelines.tasks.base.Task`, e.g. from
+    `pipelines.tasks.get_task(name)`; `pipelines.episode.SceneCache` takes names) for `robot`.
+
+    A task name is refused: the tasks build on this module, so it does not look them up."""
     import warnings
 
-    from pipelines.tasks import get_task
-
+    if isinstance(task, str):
+        raise TypeError(f"build_scene takes a Task, not its name: pass pipelines.tasks.get_task({task!r})")
     spec = get_robot(robot) if isinstance(robot, str) else robot
-    task = get_task(task) if isinstance(task, str) else task
     task.check_variation(variation)
     from pipelines.robots import _robosuite_models
 

@@ -78,6 +78,7 @@ def test_pinocchio_fk_of_recorded_joints_reproduces_recorded_tcp(sawyer):
 
     from pipelines.robots import get_robot
     from pipelines.scene import build_scene, set_base_offset
+    from pipelines.tasks import get_task
 
     _, source_path, _ = sawyer
     src = EpisodeStore.open(str(source_path))
@@ -87,7 +88,7 @@ def test_pinocchio_fk_of_recorded_joints_reproduces_recorded_tcp(sawyer):
     data = model.createData()
     hand = model.getFrameId("right_hand")
     # Fixed transforms from the scene: world <- arm base (incl. the replay's base offset), hand -> grip site.
-    scene = build_scene("sawyer", "pick_and_lift", int(meta["variation"][0]))
+    scene = build_scene("sawyer", get_task("pick_and_lift"), int(meta["variation"][0]))
     set_base_offset(scene, (float(meta["base_dx"][0]), float(meta["base_dy"][0])))
     d = mujoco.MjData(scene.model)
     mujoco.mj_forward(scene.model, d)
@@ -114,11 +115,12 @@ def test_tool_frames_share_approach_and_closing_axes_across_grippers():
 
     from pipelines.scene import build_scene
     from pipelines.sim import Sim
+    from pipelines.tasks import get_task
     from pipelines.tasks.common import _settled_home, fingerpad_geoms
 
     poses = np.array([[0.1, -0.2, 1.0, 0.5, 0.5, -0.5, 0.5], [0.0, 0.1, 0.9, 0.0, 1.0, 0.0, 0.0]])
     for robot in ("panda", "sawyer", "ur5e"):
-        sim = Sim(build_scene(robot, "pick_and_lift", 0))
+        sim = Sim(build_scene(robot, get_task("pick_and_lift"), 0))
         tf = tool_frame(sim)
         np.testing.assert_allclose(tf.tool_to_site(tf.site_to_tool(poses)), poses, atol=1e-12)
         # In the tool frame of the home grasp, the approach axis points down (world -z) and a finger
