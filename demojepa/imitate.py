@@ -54,23 +54,15 @@ class TargetArm:
 
     def __init__(self, robot: str, task: str, variation: int, seed: int, *, fps: int, camera, camera_jitter: float,
                  cfg: ImitateConfig, cache=None):
-        from pipelines.episode import SceneCache, reset_scene, scene_rng
-        from pipelines.render import apply_camera
+        from pipelines.episode import stage_scene
         from pipelines.ik import IKTracker
-        from pipelines.sim import CONTROL_HZ, Sim
-        from pipelines.tasks import get_task
+        from pipelines.sim import CONTROL_HZ
 
         self.cfg = cfg
-        self.task = get_task(task)
-        cache = cache or SceneCache()
-        scene = cache.scene(robot, task, variation)
-        self.sim = Sim(scene)
-        reset_scene(self.sim, self.task, variation, seed)
-        cam = camera.jittered(scene_rng(task, variation, seed, 1), camera_jitter)
-        apply_camera(scene.model, self.sim.data, scene.camera, cam)
-        self.renderer = cache.renderer(scene, cam.width, cam.height)
+        self.task, self.sim, _, self.renderer = stage_scene(robot, task, variation, seed, camera, camera_jitter,
+                                                            cache=cache)
         self.ticks = CONTROL_HZ // fps
-        self.tracker = IKTracker(scene)
+        self.tracker = IKTracker(self.sim.scene)
         self.gripper = 0.0  # latched command, closing fraction
         self.sim.command(self.sim.arm_q(), self.gripper)
 

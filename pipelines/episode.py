@@ -13,8 +13,10 @@ is the frame's own TCP pose.
 
 from __future__ import annotations
 
+import enum
 import zlib
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -22,11 +24,12 @@ import numpy as np
 from pipelines.actions import actions_from_states
 from pipelines.camera import CameraSpec
 from pipelines.planner.execute import Timing, run_plan
-from pipelines.play import MIN_FRAMES, PLAY_STREAM, play_plan
+from pipelines.play import MIN_FRAMES, play_plan
 from pipelines.render import FrameRenderer, apply_camera
 from pipelines.scene import Scene, build_scene
 from pipelines.sim import CONTROL_HZ, Sim
 from pipelines.tasks import get_task
+from pipelines.tasks.base import Task
 
 SETTLE_S = 0.3  # s of physics after placing objects, before the first frame
 TAIL_S = 0.4  # s recorded after the plan ends, so the final state is at rest
@@ -40,9 +43,21 @@ def check_fps(fps: int) -> int:
     return int(fps)
 
 
-def scene_rng(task: str, variation: int, seed: int, stream: int) -> np.random.Generator:
-    """Random stream `stream` of a scene, independent of the robot (0 objects, 1 camera, 2 planner)."""
-    return np.random.default_rng([seed, variation, zlib.crc32(task.encode()), stream])
+class Stream(enum.IntEnum):
+    """The random streams of a scene (`scene_rng`), one per purpose. Their numbers are part of the
+    recorded data: recording, replay on another arm and closed-loop imitation see the same objects
+    and the same camera because they draw them from the same stream, and renumbering a stream
+    changes every episode generated since."""
+
+    OBJECTS = 0  # Task.reset: where the objects are (`reset_scene`)
+    CAMERA_JITTER = 1  # CameraSpec.jittered: the episode's camera pose (`stage_scene`)
+    PLANNER = 2  # run_plan: timing randomisation and IK restarts
+    PLAY = 3  # pipelines.play.play_plan: a play episode's segments
+
+
+def scene_rng(task: str, variation: int, seed: int, stream: Stream) -> np.random.Generator:
+    """Random stream `stream` of the scene `(task, variation, seed)`, independent of the robot."""
+    return np.random.default_rng([seed, variation, zlib.crc32(task.encode()), int(stream)])
 
 
 KINDS = ("demo", "play")  # per-episode `kind` of a store; a store without the field holds demos only
@@ -123,7 +138,7 @@ def reset_scene(sim: Sim, task, variation: int, seed: int, arm_q: np.ndarray | N
         sim.data.qpos[sim.scene.arm_qpos] = arm_q
         sim.command(arm_q)
         mujoco.mj_forward(sim.model, sim.data)
-    task.reset(sim, scene_rng(task.name, variation, seed, 0))
+    task.reset(sim, scene_rng(task.name, variation, seed, Stream.OBJECTS))
     sim.settle(SETTLE_S)
 
 
@@ -200,18 +215,41 @@ class Recorder:
         return rows[:need].reshape(n_frames, self.every, 8)
 
 
-def start_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True):
-    """The scene of `spec` reset from its seed, with its (jittered) camera applied: returns
-    `(task, sim, camera, renderer)`; `renderer` is None without `render`."""
+class StagedScene(NamedTuple):
+    """A scene as an episode starts (`stage_scene`)."""
+
+    task: Task
+    sim: Sim
+    camera: CameraSpec  # the episode's (jittered) camera, applied to the scene
+    renderer: FrameRenderer | None  # of that camera; None when not rendering
+
+
+def stage_scene(robot: str, task: str, variation: int, seed: int, camera: CameraSpec, camera_jitter: float = 0.0,
+                *, cache: SceneCache | None = None, render: bool = True,
+                arm_q: np.ndarray | None = None) -> StagedScene:
+    """The scene `(robot, task, variation)` as an episode of seed `seed` starts: a new `Sim` of the
+    cached scene reset from the seed (`reset_scene`: arm at home, or at `arm_q` rad; objects from
+    `Stream.OBJECTS`), `camera` jittered by `camera_jitter` from `Stream.CAMERA_JITTER` and applied,
+    and with `render` the cache's renderer of that camera.
+
+    Recording (`start_episode`), replay on another arm (`pipelines.retarget.replay`) and closed-loop
+    imitation (`demojepa.imitate.TargetArm`) all start here, so one `(task, variation, seed, camera,
+    camera_jitter)` gives the same objects and the same picture framing on every arm."""
     cache = cache or SceneCache()
-    task = get_task(spec.task)
-    scene = cache.scene(spec.robot, spec.task, spec.variation)
+    task_obj = get_task(task)
+    scene = cache.scene(robot, task, variation)
     sim = Sim(scene)
-    reset_scene(sim, task, spec.variation, spec.seed)
-    camera = spec.camera.jittered(scene_rng(spec.task, spec.variation, spec.seed, 1), spec.camera_jitter)
+    reset_scene(sim, task_obj, variation, seed, arm_q)
+    camera = camera.jittered(scene_rng(task, variation, seed, Stream.CAMERA_JITTER), camera_jitter)
     apply_camera(scene.model, sim.data, scene.camera, camera)
     renderer = cache.renderer(scene, camera.width, camera.height) if render else None
-    return task, sim, camera, renderer
+    return StagedScene(task_obj, sim, camera, renderer)
+
+
+def start_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: bool = True) -> StagedScene:
+    """The scene of `spec` staged for recording (`stage_scene`)."""
+    return stage_scene(spec.robot, spec.task, spec.variation, spec.seed, spec.camera, spec.camera_jitter,
+                       cache=cache, render=render)
 
 
 def record_tail(sim: Sim, recorder: Recorder) -> None:
@@ -242,7 +280,7 @@ def record_episode(spec: EpisodeSpec, cache: SceneCache | None = None, render: b
 
     recorder = Recorder(sim, renderer, task.objects, CONTROL_HZ // spec.fps)
     recorder.record()
-    plan_rng = scene_rng(spec.task, spec.variation, spec.seed, 2)
+    plan_rng = scene_rng(spec.task, spec.variation, spec.seed, Stream.PLANNER)
     timing = Timing.randomized(plan_rng) if spec.timing_random else Timing()
     t0 = sim.time
     try:
@@ -270,8 +308,8 @@ def record_play_episode(spec: EpisodeSpec, cache: SceneCache | None = None, rend
     task, sim, camera, renderer = start_episode(spec, cache, render)
     recorder = Recorder(sim, renderer, task.objects, CONTROL_HZ // spec.fps)
     recorder.record()
-    play_rng = scene_rng(spec.task, spec.variation, spec.seed, PLAY_STREAM)
-    plan_rng = scene_rng(spec.task, spec.variation, spec.seed, 2)
+    play_rng = scene_rng(spec.task, spec.variation, spec.seed, Stream.PLAY)
+    plan_rng = scene_rng(spec.task, spec.variation, spec.seed, Stream.PLANNER)
     timing = Timing.randomized(plan_rng) if spec.timing_random else Timing()
     t0 = sim.time
     steps, _ = play_plan(sim, task, play_rng)

@@ -2,7 +2,8 @@
 
 Stage 0 learns its action-conditioned world model from play, not from the evaluation tasks' demos:
 the target arm moving about a task's scene and interacting with its objects without solving the task
-on purpose. A play episode is built from 3-6 *segments*, the mix drawn from the scene's play rng:
+on purpose. A play episode is built from 3-6 *segments*, the mix drawn from the scene's play stream
+(`pipelines.episode.Stream.PLAY`):
 
 * `replay`   (first segment only): a prefix of the task's own plan with every Pose target moved
   by 3-6 cm (never more than 1 cm down) and every gripper fraction redrawn;
@@ -38,7 +39,6 @@ kept below PLAY_SEED_OFFSET (`GenerateConfig.validate`), so play and demo scenes
 one run or across runs with different seed0. The one place that defines the play seed range."""
 
 MIN_FRAMES = 8  # recorded frames a play episode needs to be kept
-PLAY_STREAM = 3  # scene_rng stream of the play-plan draws (0 objects, 1 camera, 2 planner)
 SEGMENTS = (3, 6)  # segments per episode, inclusive
 REPLAY_PROB = 0.5  # probability that the first segment is a noisy replay of the task's plan
 MIX = {"reach_object": 0.3, "reach_free": 0.2, "push": 0.25, "grasp": 0.25}  # the other segments

@@ -10,7 +10,7 @@ import pytest
 
 from pipelines.actions import actions_from_states
 from pipelines.camera import CameraSpec
-from pipelines.episode import SceneCache, reset_scene, scene_rng
+from pipelines.episode import SceneCache, Stream, reset_scene, scene_rng
 from pipelines.generate import GenerateConfig, generate, store_attrs
 from pipelines.planner.plan import Grip, MoveFree, MoveLinear, Pause
 from pipelines.play import MIN_FRAMES, PLAY_SEED_OFFSET, is_play_seed, play_plan, play_seed
@@ -40,7 +40,7 @@ def test_play_plan_is_a_seeded_mix_of_planner_steps():
     task = get_task(TASK)
     sim = Sim(SceneCache().scene("panda", TASK, 0))
     reset_scene(sim, task, 0, play_seed(0, 0))
-    plans = [play_plan(sim, task, scene_rng(TASK, 0, play_seed(0, 0), 3)) for _ in range(2)]
+    plans = [play_plan(sim, task, scene_rng(TASK, 0, play_seed(0, 0), Stream.PLAY)) for _ in range(2)]
     (steps, names), (again, names2) = plans
     assert names == names2 and [s.label for s in steps] == [s.label for s in again]  # deterministic
     assert 3 <= len(names) <= 6 and set(names) <= {"replay", "reach_object", "reach_free", "push", "grasp"}

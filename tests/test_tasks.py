@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pipelines.episode import EpisodeSpec, SceneCache, record_episode, reset_scene, scene_rng
+from pipelines.episode import EpisodeSpec, SceneCache, Stream, record_episode, reset_scene, scene_rng
 from pipelines.scene import TABLE_TOP_Z, build_scene
 from pipelines.sim import Sim
 from pipelines.tasks import all_tasks, get_task
@@ -64,7 +64,7 @@ def initial_sim(cache, robot: str, name: str, variation: int, seed: int, settle:
         reset_scene(sim, task, variation, seed)
     else:
         sim.reset_home()
-        task.reset(sim, scene_rng(name, variation, seed, 0))
+        task.reset(sim, scene_rng(name, variation, seed, Stream.OBJECTS))
     mujoco.mj_forward(sim.model, sim.data)
     return sim
 

@@ -29,11 +29,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipelines.camera import CameraSpec
-from pipelines.episode import Recorder, SceneCache, reset_scene, scene_rng
+from pipelines.episode import Recorder, SceneCache, reset_scene, stage_scene
 from pipelines.ik import IKSolver, IKTracker, solve_with_restarts
 from pipelines.planner.kinematics import Kinematics
 from pipelines.planner.plan import Pose
-from pipelines.render import apply_camera
 from pipelines.retarget.calibration import measured_tool_frame, pose_error, tool_frame
 from pipelines.scene import set_base_offset
 from pipelines.sim import CONTROL_HZ, Sim
@@ -180,20 +179,18 @@ def replay_episode(spec: ReplaySpec, cache: SceneCache | None = None, render: bo
     if offset is None:
         return ReplayResult(spec, False, qs, ik_ms=ik_ms)
     try:
-        return _run(spec, cache, sim, task, tf_s, tool_t, grip, qs, R, offset, ik_ms, render)
+        return _run(spec, cache, tf_s, tool_t, grip, qs, R, offset, ik_ms, render)
     except Exception as e:  # noqa: BLE001 - e.g. a physics divergence: the replay failed, the run goes on
         return ReplayResult(spec, False, f"replay_error:{type(e).__name__}:{e}", base_offset=offset, ik_ms=ik_ms)
     finally:
         set_base_offset(scene, (0.0, 0.0))
 
 
-def _run(spec, cache, sim, task, tf_s, tool_t, grip, qs, R, offset, ik_ms, render) -> ReplayResult:
-    scene = sim.scene
-    reset_scene(sim, task, spec.variation, spec.seed, arm_q=qs[0])
+def _run(spec, cache, tf_s, tool_t, grip, qs, R, offset, ik_ms, render) -> ReplayResult:
+    # the cached source scene, still at the base offset that plan_joint_track chose
+    task, sim, camera, renderer = stage_scene(spec.source, spec.task, spec.variation, spec.seed, spec.camera,
+                                              spec.camera_jitter, cache=cache, render=render, arm_q=qs[0])
     sim.command(qs[0], grip[0])
-    camera = spec.camera.jittered(scene_rng(spec.task, spec.variation, spec.seed, 1), spec.camera_jitter)
-    apply_camera(scene.model, sim.data, scene.camera, camera)
-    renderer = cache.renderer(scene, camera.width, camera.height) if render else None
     pickable = pickable_bodies(sim)
     recorder = Recorder(sim, renderer, task.objects, R)
     recorder.record()
