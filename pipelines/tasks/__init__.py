@@ -1,8 +1,14 @@
-"""The task suite: registry of tasks by name."""
+"""The tasks: a registry of the task modules of this package, by task name.
+
+Every module of this package except the helpers (`HELPERS`) defines tasks and registers them with
+`@register`; the first look-up imports them all.
+"""
 
 from __future__ import annotations
 
 TASKS: dict = {}
+HELPERS = frozenset({"base", "common"})  # modules of this package that register no task
+_loaded = False
 
 
 def register(cls):
@@ -12,7 +18,17 @@ def register(cls):
 
 
 def _load_all() -> None:
-    from pipelines.tasks import suite  # noqa: F401  (registers the tasks)
+    """Import every task module of this package, once (their `@register` decorators fill TASKS)."""
+    global _loaded
+    if _loaded:
+        return
+    import importlib
+    import pkgutil
+
+    for info in pkgutil.iter_modules(__path__):
+        if info.name not in HELPERS:
+            importlib.import_module(f"{__name__}.{info.name}")
+    _loaded = True
 
 
 def get_task(name: str):
