@@ -35,7 +35,7 @@ from pipelines.tasks import get_task  # noqa: E402
 
 
 def bare_renderer_fps(task: str, size: int, frames: int) -> float:
-    scene = build_scene("panda", task, 0)
+    scene = build_scene("panda", get_task(task), 0)
     sim = Sim(scene)
     reset_scene(sim, get_task(task), 0, 0)
     apply_camera(scene.model, sim.data, scene.camera, CameraSpec(width=size, height=size))
@@ -55,7 +55,7 @@ def our_render_fps(store_path: str, size: int) -> float:
 
     store = EpisodeStore.open(store_path)
     meta = store.meta_table()
-    scene = build_scene("panda", str(meta["task"][0]), int(meta["variation"][0]))
+    scene = build_scene("panda", get_task(str(meta["task"][0])), int(meta["variation"][0]))
     sim = Sim(scene)
     apply_camera(scene.model, sim.data, scene.camera, CameraSpec(width=size, height=size))
     states = store.frames("sim_state", 0, store.n_frames)

@@ -36,15 +36,16 @@ from pipelines.tasks import all_tasks  # noqa: E402
 
 def full_ik_ms(store_path: str, source: str, n: int = 200) -> float:
     """Median time of the planner's IK from home (150 iterations max) on poses of the store."""
-    from pipelines.planner.ik import IKSolver
+    from pipelines.ik import IKSolver
     from pipelines.planner.plan import Pose
     from pipelines.scene import build_scene
     from pipelines.sim import Sim
     from pipelines.store import EpisodeStore
+    from pipelines.tasks import get_task
 
     store = EpisodeStore.open(store_path)
     meta = store.meta_table()
-    scene = build_scene(source, str(meta["task"][0]), int(meta["variation"][0]))
+    scene = build_scene(source, get_task(str(meta["task"][0])), int(meta["variation"][0]))
     sim = Sim(scene)
     sim.reset_home()
     ik = IKSolver(scene)

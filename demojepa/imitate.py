@@ -21,7 +21,7 @@ actions drawn from the planner's initial distribution (a floor).
 `TargetArm` is the target robot in its MuJoCo scene: an action `[dxyz, drpy, dgripper]` moves the
 measured tool pose `s_k` to `apply_action(s_k, a)` over the `CONTROL_HZ / fps` control ticks of one
 recorded frame -- straight line in position, slerp in rotation, each tick solved by differential
-IK (`pipelines.retarget.tracker.IKTracker`) and tracked by the arm's joint servos (`Sim.step_ramp`)
+IK (`pipelines.ik.IKTracker`) and tracked by the arm's joint servos (`Sim.step_ramp`)
 -- and the gripper is a latched command: closed when dgripper > `grip_threshold`, opened when
 dgripper < -`grip_threshold` (a measured closing fraction of a grasp is below 1, so holding "the
 measured fraction" would let go). World frame, metres, radians.
