@@ -44,10 +44,10 @@ def data_generate(
              "camera_jitter": camera_jitter, "timing_random": timing_random}
     given = {k: v for k, v in given.items() if v is not None}
     try:
-        cfg = load_config(str(config), **given) if config else GenerateConfig(**given)
+        cfg = load_config(str(config), **given) if config else GenerateConfig.from_dict(given, "options")
         if size is not None:
             cfg.camera = square_camera(size)
-        cfg.validate()
+        cfg.check()
         check_writable(out_path)
         check_store(cfg, str(out_path))
     except (ValueError, OSError) as e:
@@ -141,7 +141,7 @@ def data_retarget(
     cfg = RetargetConfig(source=src, target=tgt, max_pos_err_mm=max_track_error, lead=lead,
                          base_search=base_search, tasks=list(task) if task else None)
     try:
-        cfg.validate()
+        cfg.check()
         open_target(str(store), cfg).close()
         check_paths(str(store), str(out_path), str(pairs_path))
         check_writable(out_path)

@@ -19,8 +19,11 @@ from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from pydantic import ConfigDict, Field
 
 from pipelines.camera import CameraSpec
+from pipelines.config import Config
+from pipelines.config import load_config as load_typed_config
 from pipelines.episode import EpisodeResult, EpisodeSpec, SceneCache, check_fps, record_episode
 from pipelines.play import PLAY_SEED_OFFSET, play_seed
 from pipelines.robots import get_robot
@@ -31,23 +34,26 @@ from pipelines.workers import OrderedPool, worker_cache
 FORMAT_VERSION = 2  # 2: episodes carry `tcp_track` (control-rate TCP trajectory)
 
 
-@dataclass
-class GenerateConfig:
-    """Everything that defines a generated store (the part that must match to resume is `identity`)."""
+class GenerateConfig(Config):
+    """Everything that defines a generated store (the part that must match to resume is `identity`).
+    Field types are checked on construction and assignment; `check()` checks the rest against the
+    registries (robot, tasks, variations) and the seed ranges."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     robot: str = "panda"
-    tasks: list[str] = field(default_factory=lambda: ["pick_and_lift"])
+    tasks: list[str] = Field(default_factory=lambda: ["pick_and_lift"])
     episodes: int = 4  # successful episodes per task
     play: int = 0  # play episodes per task (pipelines.play), in addition to the demos
     variations: list[int] | None = None  # None = all variations of each task, cycling
     seed0: int = 0
     fps: int = 5
-    camera: CameraSpec = field(default_factory=CameraSpec)
+    camera: CameraSpec = Field(default_factory=CameraSpec)
     camera_jitter: float = 0.0
     timing_random: bool = False
     max_attempts_factor: float = 3.0
 
-    def validate(self) -> None:
+    def check(self) -> "GenerateConfig":
         get_robot(self.robot)
         check_fps(self.fps)
         if self.episodes < 0:
@@ -69,6 +75,7 @@ class GenerateConfig:
                 task.check_variation(v)
         if self.camera_jitter < 0:
             raise ValueError(f"camera_jitter must be >= 0, got {self.camera_jitter}")
+        return self
 
     def identity(self) -> dict:
         """The settings that change what a frame means; a store is only extended with equal ones."""
@@ -103,46 +110,11 @@ class GenerateConfig:
 
 
 def load_config(path: str, **overrides) -> GenerateConfig:
-    """Read a generation config from YAML; an unknown or ill-typed field is an error that names it."""
-    import os
-
-    import yaml
-
-    if not os.path.isfile(path):
-        raise ValueError(f"config {path}: no such file")
-    try:
-        with open(path) as f:
-            raw = yaml.safe_load(f) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: cannot be read as a YAML config ({e})") from None
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a mapping of GenerateConfig fields")
-    raw.update({k: v for k, v in overrides.items() if v is not None})
-    allowed = {f.name: f for f in GenerateConfig.__dataclass_fields__.values()}
-    for key in raw:
-        if key not in allowed:
-            raise ValueError(f"{path}: unknown field {key!r}; allowed: {', '.join(allowed)}")
-    if "camera" in raw:
-        cam = raw["camera"]
-        if not isinstance(cam, dict):
-            raise ValueError(f"{path}: field 'camera' must be a mapping of CameraSpec fields")
-        unknown = set(cam) - set(CameraSpec.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"{path}: unknown camera field(s) {sorted(unknown)}; "
-                             f"allowed: {', '.join(CameraSpec.__dataclass_fields__)}")
-        if "lookat" in cam:
-            cam["lookat"] = tuple(cam["lookat"])
-        raw["camera"] = CameraSpec(**cam)
-    types = {"robot": str, "tasks": list, "episodes": int, "play": int, "variations": (list, type(None)), "seed0": int,
-             "fps": int, "camera_jitter": (int, float), "timing_random": bool, "max_attempts_factor": (int, float)}
-    for key, typ in types.items():
-        if key in raw and not isinstance(raw[key], typ) or (key in raw and typ is int and isinstance(raw[key], bool)):
-            raise ValueError(f"{path}: field {key!r} has the wrong type ({type(raw[key]).__name__})")
-    cfg = GenerateConfig(**raw)
-    cfg.validate()
-    return cfg
+    """A generation config from YAML (fields of `GenerateConfig`; `camera` a mapping of CameraSpec
+    fields), `overrides` that are not None applied on top; an unknown or ill-typed field is an
+    error that names it."""
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return load_typed_config(GenerateConfig, path, given).check()
 
 
 def store_attrs(cfg: GenerateConfig) -> dict:
@@ -255,7 +227,7 @@ def generate(
     """
     from pipelines.store import EpisodeStore
 
-    cfg.validate()
+    cfg.check()
     pool = OrderedPool(run_one, _failed, workers=workers, ray_address=ray_address)   # before the store: an
     try:                                                                            # unreachable cluster writes nothing
         store = EpisodeStore.create(out, store_attrs(cfg), overwrite=overwrite)

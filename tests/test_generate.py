@@ -246,10 +246,10 @@ def test_config_file_errors_name_the_field(tmp_path):
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("robot: panda\nepisodez: 3\n")
-    with pytest.raises(ValueError, match="unknown field 'episodez'"):
+    with pytest.raises(ValueError, match="episodez: unknown field"):
         load_config(str(bad))
     bad.write_text("episodes: three\n")
-    with pytest.raises(ValueError, match="'episodes' has the wrong type"):
+    with pytest.raises(ValueError, match="episodes: Input should be a valid integer"):
         load_config(str(bad))
     good = tmp_path / "good.yaml"
     good.write_text("tasks: [pick_and_lift]\nepisodes: 3\ncamera: {width: 64, height: 64}\n")

@@ -59,10 +59,10 @@ def test_play_seeds_never_meet_demo_seeds():
     play = [s for _, s in c.candidates(TASK, "play")]
     assert max(demo) < PLAY_SEED_OFFSET <= min(play)
     with pytest.raises(ValueError, match="below"):
-        cfg(seed0=PLAY_SEED_OFFSET - 3).validate()
-    cfg(episodes=0, play=1).validate()  # play only
+        cfg(seed0=PLAY_SEED_OFFSET - 3).check()
+    cfg(episodes=0, play=1).check()  # play only
     with pytest.raises(ValueError, match="nothing to generate"):
-        cfg(episodes=0, play=0).validate()
+        cfg(episodes=0, play=0).check()
 
 
 def test_generation_writes_demos_and_play_with_their_kind(mixed):

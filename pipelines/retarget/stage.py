@@ -27,8 +27,10 @@ from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from pydantic import ConfigDict
 
 from pipelines.camera import CameraSpec
+from pipelines.config import Config
 from pipelines.episode import SceneCache
 from pipelines.pairs import append_pair, pairs_attrs
 from pipelines.retarget.replay import ReplayResult, ReplaySpec, replay_episode
@@ -44,9 +46,11 @@ class RetargetError(ValueError):
     """Bad input to the retargeting stage (arms, stores, paths); nothing has been written."""
 
 
-@dataclass
-class RetargetConfig:
-    """Settings of a retargeting run (all of them are part of the output stores' identity)."""
+class RetargetConfig(Config):
+    """Settings of a retargeting run (all of them are part of the output stores' identity). Field
+    types are checked on construction and assignment; `check()` checks the arms, tasks and ranges."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     source: str = "sawyer"
     target: str | None = None  # None: the target store's robot
@@ -55,7 +59,7 @@ class RetargetConfig:
     base_search: bool = True
     tasks: list[str] | None = None  # None: every task of the target store
 
-    def validate(self) -> None:
+    def check(self) -> "RetargetConfig":
         try:
             get_robot(self.source)
             if self.target is not None:
@@ -70,6 +74,7 @@ class RetargetConfig:
             raise RetargetError(f"max_pos_err_mm must be > 0, got {self.max_pos_err_mm}")
         if not 0 <= self.lead <= 4:
             raise RetargetError(f"lead must be 0..4 control ticks, got {self.lead}")
+        return self
 
     def identity(self) -> dict:
         return {"source": self.source, "target": self.target, "max_pos_err_mm": float(self.max_pos_err_mm),
@@ -93,7 +98,7 @@ def open_target(path: str, cfg: RetargetConfig) -> EpisodeStore:
         raise RetargetError(f"--tgt is {cfg.target!r} but the store {path} was recorded by {robot!r}")
     cfg.target = cfg.target.lower()
     cfg.source = cfg.source.lower()
-    cfg.validate()
+    cfg.check()
     if store.n_episodes == 0:
         raise RetargetError(f"target store {path} holds no episodes")
     missing = [k for k in REQUIRED_KEYS if k not in store.keys]
