@@ -3,7 +3,6 @@ them, and pair independently recorded episodes (GTCC alignment)."""
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -135,15 +134,12 @@ def data_retarget(
 ):
     """Replay a target store's episodes on another arm (mink IK on the calibrated TCP, same scene, same
     camera) and write the source store and the pairs store (resumable: rerun to continue)."""
-    from pipelines.retarget.stage import RetargetConfig, RetargetError, check_paths, open_target, retarget
+    from pipelines.retarget.stage import RetargetConfig, RetargetError, retarget
     from pipelines.store import StoreError
 
-    cfg = RetargetConfig(source=src, target=tgt, max_pos_err_mm=max_track_error, lead=lead,
-                         base_search=base_search, tasks=list(task) if task else None)
     try:
-        cfg.check()
-        open_target(str(store), cfg).close()
-        check_paths(str(store), str(out_path), str(pairs_path))
+        cfg = RetargetConfig(source=src, target=tgt, max_pos_err_mm=max_track_error, lead=lead,
+                             base_search=base_search, tasks=list(task) if task else None)
         check_writable(out_path)
         check_writable(pairs_path)
     except (ValueError, OSError) as e:
@@ -383,23 +379,14 @@ def data_render(
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """Re-render a store's frames from the stored MuJoCo states at another resolution (no re-planning)."""
-    from pipelines.rerender import check_render_key, render_source, render_store
-    from pipelines.store import EpisodeStore, StoreError
+    from pipelines.rerender import render_store
+    from pipelines.store import StoreError
 
     try:
-        s = EpisodeStore.open(str(store), mode="r")
-        base = render_source(s)
-        camera = None if fovy is None else replace(base, fovy=fovy)
-        square_camera(size)  # validates the size before any work
-        if key is not None:
-            check_render_key(s, key)
-    except (StoreError, ValueError) as e:
-        fail(str(e))
-    try:
         with progress_bars("rendering") as bar:
-            job = bar.add_task("episodes", total=s.n_episodes)
-            result = render_store(str(store), size=size, camera=camera, key=key,
-                                  progress=lambda ev: bar.update(job, completed=ev["episode"]))
+            job = bar.add_task("episodes", total=None)
+            result = render_store(str(store), size=size, fovy=fovy, key=key,
+                                  progress=lambda ev: bar.update(job, completed=ev["episode"], total=ev["episodes"]))
     except (StoreError, ValueError) as e:
         fail(str(e))
     if as_json:

@@ -51,20 +51,28 @@ def render_store(
     *,
     size: int | None = None,
     camera: CameraSpec | None = None,
+    fovy: float | None = None,
     key: str | None = None,
     progress=None,
 ) -> dict:
     """Re-render every frame of the store at `path` into data/`key` (default `rgb_<size>`).
 
-    `camera` replaces the store's camera (its pose and fov; per-episode jitter is then dropped);
-    by default the store's camera is kept, including each episode's recorded jittered pose, and
-    only the resolution changes. Returns a summary with frames/s.
+    `camera` replaces the store's camera (its pose and fov; per-episode jitter is then dropped), and
+    so does `fovy` (deg: the store's camera with another field of view); by default the store's
+    camera is kept, including each episode's recorded jittered pose, and only the resolution
+    changes. Everything is checked before a pixel is written. Returns a summary with frames/s.
     """
+    from dataclasses import replace
+
     from pipelines.store import EpisodeStore
 
+    if size is not None:
+        CameraSpec(width=size, height=size)   # a size the renderer refuses fails before the store opens
     store = EpisodeStore.open(path, mode="a")
     try:
         base = render_source(store)
+        if camera is None and fovy is not None:
+            camera = replace(base, fovy=fovy)
         cam = camera or base
         if size is not None:
             cam = cam.resized(size)
