@@ -34,15 +34,22 @@ app.add_typer(eval_app, name="eval")
 
 @app.command()
 def robots(as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")):
-    """List the robot arms with their DoF and gripper."""
-    from pipelines.robots import ROBOTS
+    """List the robot arms: DoF, gripper, source (robosuite, or the spec file of a user arm from
+    DJEPA_ROBOTS / the demojepa.robots entry points) and notes (what an arm cannot do); robosuite's
+    single-arm robots that do not work here are listed last (`supported` false), with the reason."""
+    from pipelines.robots import NOT_SUPPORTED, all_robots
 
-    rows = [{"name": r.name, "model": r.model, "dof": r.dof, "gripper": r.gripper} for r in ROBOTS.values()]
+    try:
+        rows = [r.describe() | {"supported": True} for r in all_robots().values()]
+    except ValueError as e:
+        fail(str(e))
+    rows += [row | {"supported": False} for row in NOT_SUPPORTED.values()]
     if as_json:
         return emit_json(rows)
-    table = Table("robot", "dof", "gripper", "robosuite model")
+    table = Table("robot", "dof", "gripper", "source", "notes")
     for r in rows:
-        table.add_row(r["name"], str(r["dof"]), r["gripper"], r["model"])
+        name = r["name"] if r["supported"] else f"{r['name']} (not supported)"
+        table.add_row(name, str(r["dof"]), r["gripper"], r["source"], r["notes"])
     out.print(table)
 
 

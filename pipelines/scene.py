@@ -84,7 +84,7 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
 
     world = MujocoWorldBase()
     robot_model, gripper_model = spec.build()
-    robot_model.set_base_xpos(robot_model.base_xpos_offset["table"](TABLE_SIZE[0]))
+    robot_model.set_base_xpos(spec.table_base(robot_model, TABLE_SIZE[0]))
     world.merge(robot_model)
     arena = TableArena(table_full_size=TABLE_SIZE, table_offset=(0, 0, TABLE_TOP_Z))
     world.merge(arena)
@@ -120,12 +120,14 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     arm_joints = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in arm_joint_names])
     if (arm_joints < 0).any():
         raise RuntimeError(f"arm joints not found in compiled model: {arm_joint_names}")
+    joint_trn = model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
     arm_act = np.array(
-        [i for i in range(model.nu) if model.actuator_trnid[i, 0] in set(arm_joints.tolist())], dtype=int
+        [i for i in range(model.nu) if joint_trn[i] and model.actuator_trnid[i, 0] in set(arm_joints.tolist())],
+        dtype=int,
     )
     arm_act = arm_act[np.argsort([list(arm_joints).index(model.actuator_trnid[i, 0]) for i in arm_act])]
     grip_act = np.array([i for i in range(model.nu) if name(mujoco.mjtObj.mjOBJ_ACTUATOR, i).startswith("gripper0_")])
-    grip_joints = sorted({int(model.actuator_trnid[i, 0]) for i in grip_act})
+    grip_joints = sorted({j for i in grip_act for j in _actuated_joints(model, i)})
 
     robot_bodies = np.array(
         [b for b in range(model.nbody) if name(mujoco.mjtObj.mjOBJ_BODY, b).startswith(ROBOT_PREFIXES)]
@@ -178,6 +180,16 @@ def build_scene(robot: str | RobotSpec, task, variation: int = 0) -> Scene:
     scene.info["base_body"], scene.info["base_pos"] = base, model.body_pos[base].copy()
     scene.info["grip_q_open"], scene.info["grip_q_closed"] = _calibrate_gripper(scene)
     return scene
+
+
+def _actuated_joints(model: mujoco.MjModel, act: int) -> list[int]:
+    """Joint ids an actuator drives: its joint, or the joints of its fixed tendon (XArm7's gripper
+    drives a tendon over its two driver joints)."""
+    trn = model.actuator_trnid[act, 0]
+    if model.actuator_trntype[act] != mujoco.mjtTrn.mjTRN_TENDON:
+        return [int(trn)]
+    adr, num = model.tendon_adr[trn], model.tendon_num[trn]
+    return [int(model.wrap_objid[w]) for w in range(adr, adr + num) if model.wrap_type[w] == mujoco.mjtWrap.mjWRAP_JOINT]
 
 
 def set_base_offset(scene: Scene, offset_xy=(0.0, 0.0)) -> None:

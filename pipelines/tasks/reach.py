@@ -36,6 +36,8 @@ HOME_TCPS = np.array([
     (-0.141, 0.000, 0.908),  # iiwa
     (-0.177, -0.025, 0.960),  # kinova3
     (-0.213, -0.018, 1.007),  # jaco
+    (-0.133, 0.000, 1.212),  # xarm7 (over 10 cm from the marker box: no placement changes)
+    (-0.200, 0.000, 1.050),  # spotarm (likewise)
 ])
 APPROACH = 0.08  # m above the marker where the straight descent starts
 
