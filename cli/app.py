@@ -58,7 +58,10 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="Print JSON instead
     """List the tasks with their variations and success conditions."""
     from pipelines.tasks import all_tasks
 
-    rows = [t.describe() for t in all_tasks().values()]
+    try:
+        rows = [t.describe() for t in all_tasks().values()]
+    except ValueError as e:   # a user task file (DJEPA_TASKS) that is missing or broken
+        fail(str(e))
     if as_json:
         return emit_json(rows)
     table = Table("task", "origin", "variations", "success when")
