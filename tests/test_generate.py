@@ -151,7 +151,8 @@ def test_cli_unwritable_output(tmp_path):
 
 def test_cli_listings_and_inspect(store_path):
     robots = json.loads(subprocess.run(DJEPA + ["robots", "--json"], capture_output=True, text=True, check=True).stdout)
-    assert {r["name"] for r in robots} == {"panda", "sawyer", "ur5e", "iiwa", "kinova3", "jaco"}
+    assert {r["name"] for r in robots if r["supported"]} == {"panda", "sawyer", "ur5e", "iiwa", "kinova3", "jaco",
+                                                             "xarm7", "spotarm"}
     tasks = json.loads(subprocess.run(DJEPA + ["tasks", "--json"], capture_output=True, text=True, check=True).stdout)
     assert "pick_and_lift" in {t["name"] for t in tasks}
     info = json.loads(subprocess.run(DJEPA + ["data", "inspect", str(store_path), "--json"], capture_output=True,
