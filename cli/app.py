@@ -49,8 +49,11 @@ def robots(as_json: bool = typer.Option(False, "--json", help="Print JSON instea
     table = Table("robot", "dof", "gripper", "source", "notes")
     for r in rows:
         name = r["name"] if r["supported"] else f"{r['name']} (not supported)"
-        table.add_row(name, str(r["dof"]), r["gripper"], r["source"], r["notes"])
+        table.add_row(name, str(r["dof"]), r["gripper"], r["source"], "below" if r["notes"] else "")
     out.print(table)
+    for r in rows:
+        if r["notes"]:
+            out.print(f"[bold]{r['name']}[/bold]: {r['notes']}", highlight=False)
 
 
 @app.command()

@@ -114,18 +114,28 @@ class RobotSpec:
 SPOT_TCP = ("gripper0_right_right_gripper", (0.216, 0.0, -0.014), (0.5, 0.5, 0.5, 0.5))
 SPOT_HOME = (-0.034, -1.57, 1.716, 0.0, 1.425, 1.537)  # rad; TCP at (-0.20, 0.00, 1.05) m, pointing down
 
+# Notes: what an arm cannot do, from benchmarks/bench_planner.py (20 seeds a task unless said) and
+# bench_retarget.py (3 Panda episodes a task) runs; README.md has the figures.
+XARM7_NOTES = ("every task plans (17-20/20); replaying the Panda's slide_block_to_target fails (0/3): its "
+               "fingertips reach 3.5 cm past the grip site (Panda's 0.9 cm), too low for the Panda's push path")
+SPOT_NOTES = ("its shoulder sits 11 cm above the table and its TCP 22 cm past the wrist: top-down poses high "
+              "over the table's far half are out of reach (basketball_in_hoop 0/20, stack 1/20, "
+              "put_rubbish_in_bin 3/20: ik_failed); with its one hinged jaw, grasp tasks often end unsolved "
+              "(lift 11/20, pick_and_lift 7/20, phone_on_base 0/20) and the cup grasp stops 3 cm short "
+              "(pick_up_cup 0/20); reach, push_button, close_drawer 19-20/20")
+
 ROBOTS: dict[str, RobotSpec] = {
     spec.name: spec
     for spec in (
         RobotSpec("panda", "Panda", "PandaGripper", 7),
         RobotSpec("sawyer", "Sawyer", "RethinkGripper", 7),
-        RobotSpec("ur5e", "UR5e", "Robotiq85Gripper", 6, notes="door: cannot reach the handle from its mount"),
+        RobotSpec("ur5e", "UR5e", "Robotiq85Gripper", 6, notes="door 0/20: the handle is out of reach from its mount"),
         RobotSpec("iiwa", "IIWA", "Robotiq140Gripper", 7),
-        RobotSpec("kinova3", "Kinova3", "Robotiq85Gripper", 7),
+        RobotSpec("kinova3", "Kinova3", "Robotiq85Gripper", 7, notes="door fails (10-seed run)"),
         RobotSpec("jaco", "Jaco", "JacoThreeFingerGripper", 7,
-                  notes="three-finger hand loses small objects in transit (lift, stack, phone_on_base, ...)"),
-        RobotSpec("xarm7", "XArm7", "XArm7Gripper", 7),
-        RobotSpec("spotarm", "SpotArm", "BDGripper", 6, home=SPOT_HOME, table_x=-0.16, tcp=SPOT_TCP),
+                  notes="its three-finger hand loses small objects (pick_and_lift 3/10, pick_up_cup 2/10)"),
+        RobotSpec("xarm7", "XArm7", "XArm7Gripper", 7, notes=XARM7_NOTES),
+        RobotSpec("spotarm", "SpotArm", "BDGripper", 6, home=SPOT_HOME, table_x=-0.16, tcp=SPOT_TCP, notes=SPOT_NOTES),
     )
 }
 
@@ -190,13 +200,12 @@ def _load_user_robots() -> None:
         if path and os.path.abspath(path) not in _LOADED:
             register_robot(path, export=False)
             _LOADED.add(os.path.abspath(path))
+    if ENTRY_POINT_GROUP in _LOADED:  # the installed plugins are read once a process
+        return
+    _LOADED.add(ENTRY_POINT_GROUP)
     from importlib.metadata import entry_points
 
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        key = f"entry_point:{ep.name}={ep.value}"
-        if key in _LOADED:
-            continue
-        _LOADED.add(key)
         try:
             found = ep.load()
             found = found() if callable(found) and not isinstance(found, RobotSpec) else found

@@ -22,13 +22,7 @@ def test_new_arms_home_gripper_and_servos(robot, cube_task):
     sim.reset_home()
     R = sim.tcp_rotation()
     assert R[2, 2] < -0.99 and abs(R[1, 1]) > 0.99  # approach down, closing axis along world y
-    assert sim.gripper_fraction() < 0.05
-    sim.command(sim.scene.home_qpos, 1.0)
-    sim.step(20)
-    assert sim.gripper_fraction() > 0.9
-    sim.command(sim.scene.home_qpos, 0.0)
-    sim.step(20)
-    assert sim.gripper_fraction() < 0.05
+    _assert_gripper_opens_and_closes(sim)
     target = np.clip(sim.scene.home_qpos + 0.2, *sim.scene.arm_limits.T)
     sim.command(target)
     sim.step(40)
@@ -50,9 +44,7 @@ def test_servo_tracks_joint_targets(robot, cube_task):
     assert np.abs(sim.arm_q() - target).max() < 0.01
 
 
-def test_gripper_fraction_opens_and_closes(cube_task):
-    sim = Sim(build_scene("panda", cube_task))
-    sim.reset_home()
+def _assert_gripper_opens_and_closes(sim):
     assert sim.gripper_fraction() < 0.05
     sim.command(sim.scene.home_qpos, 1.0)
     sim.step(20)
@@ -60,6 +52,12 @@ def test_gripper_fraction_opens_and_closes(cube_task):
     sim.command(sim.scene.home_qpos, 0.0)
     sim.step(20)
     assert sim.gripper_fraction() < 0.05
+
+
+def test_gripper_fraction_opens_and_closes(cube_task):
+    sim = Sim(build_scene("panda", cube_task))
+    sim.reset_home()
+    _assert_gripper_opens_and_closes(sim)
 
 
 def test_state_round_trip_is_exact(cube_task):

@@ -4,6 +4,7 @@ registry and `djepa robots` list it, worker processes find it through DJEPA_ROBO
 the servos track, the gripper opens and closes, the planner's IK reaches a pose, and a real
 `generate` of `reach` on two worker processes succeeds. Bad specs fail with one clear line."""
 
+import contextlib
 import json
 import os
 import subprocess
@@ -22,16 +23,25 @@ DJEPA = [sys.executable, "-m", "cli.app"]
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@contextlib.contextmanager
+def restored_registry():
+    """The user-arm registry as it was, afterwards (tests register arms of their own)."""
+    user, loaded = dict(registry._USER), set(registry._LOADED)
+    try:
+        yield
+    finally:
+        registry._USER.clear()
+        registry._USER.update(user)
+        registry._LOADED.clear()
+        registry._LOADED.update(loaded)
+
+
 @pytest.fixture
 def user_arm(monkeypatch):
     """arm6 registered through DJEPA_ROBOTS (as a user would), the registry restored afterwards."""
-    user, loaded = dict(registry._USER), set(registry._LOADED)
     monkeypatch.setenv(ENV_VAR, str(SPEC))
-    yield get_robot("arm6")
-    registry._USER.clear()
-    registry._USER.update(user)
-    registry._LOADED.clear()
-    registry._LOADED.update(loaded)
+    with restored_registry():
+        yield get_robot("arm6")
 
 
 @pytest.fixture
@@ -53,19 +63,13 @@ def test_registry_and_cli_list_the_user_arm(user_arm):
 
 
 def test_register_exports_the_spec_to_child_processes(monkeypatch):
-    user, loaded = dict(registry._USER), set(registry._LOADED)
     monkeypatch.delenv(ENV_VAR, raising=False)
-    try:
+    with restored_registry():
         register_robot(SPEC)
         assert os.environ[ENV_VAR] == str(SPEC.resolve())
         code = "from pipelines.robots import get_robot; r = get_robot('ARM6'); print(r.dof, r.home_qpos()[1])"
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
         assert r.stdout.split() == ["6", "0.234"]
-    finally:
-        registry._USER.clear()
-        registry._USER.update(user)
-        registry._LOADED.clear()
-        registry._LOADED.update(loaded)
 
 
 def test_scene_servos_and_gripper(scene):
@@ -170,3 +174,27 @@ def test_malformed_mjcf_and_unknown_names(tmp_path):
         load_robot_spec(_write(tmp_path, GOOD.replace(str(ARM_DIR / "arm6.xml"), str(xml))))
     with pytest.raises(ValueError, match="valid robots: panda, .*xarm7, spotarm"):
         get_robot("arm7_of_nobody")
+
+
+def test_entry_point_plugin_registers_its_arm(monkeypatch):
+    """A package can ship arms through the `demojepa.robots` entry point group: the entry point
+    names a callable that returns spec(s) (here a dict); a broken one fails with one line."""
+    import importlib.metadata
+
+    class EntryPoint:
+        def __init__(self, name, load):
+            self.name, self.value, self.load = name, f"plugin:{name}", load
+
+    spec = {"name": "plugin_arm", "mjcf": str(ARM_DIR / "arm6.xml"), "gripper": "RethinkGripper",
+            "home": [0.0, 0.234, 1.993, 0.0, 0.914, -1.571]}
+    monkeypatch.delenv(ENV_VAR, raising=False)
+    with restored_registry():
+        for eps, expect in (([EntryPoint("arms", lambda: lambda: [spec])], None),
+                            ([EntryPoint("broken", lambda: 1 / 0)], "entry point 'broken'")):
+            registry._LOADED.discard(registry.ENTRY_POINT_GROUP)
+            monkeypatch.setattr(importlib.metadata, "entry_points", lambda group, eps=eps: eps)
+            if expect is None:
+                assert get_robot("plugin_arm").gripper == "RethinkGripper"
+            else:
+                with pytest.raises(ValueError, match=expect):
+                    get_robot("nobody")
