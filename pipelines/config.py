@@ -2,7 +2,7 @@
 
 Settings are pydantic models derived from `Config`: typed fields with their ranges declared on the
 field, unknown fields refused, errors that name the field, `to_dict()` for what is saved beside a
-result, `replace(overrides)` for a validated copy. A family picks its strictness with
+result. A family picks its strictness with
 `model_config` (the training configs are strict and frozen; the data and alignment settings
 accept "32" for 32, since they come from the command line). `load_config(cls, path_or_preset,
 overrides)` reads any of them from YAML (dotted overrides: `{"stage0.optim.total": 50}`).
@@ -48,13 +48,6 @@ class Config(BaseModel):
             return cls.model_validate(_lists_to_tuples(raw) if cls.model_config.get("strict") else raw)
         except ValidationError as e:
             raise ConfigError(format_error(e, where)) from None
-
-    def replace(self, overrides: dict, where: str = "settings"):
-        """A validated copy with `overrides` {dotted field: value} applied."""
-        raw = self.model_dump()
-        for k, v in overrides.items():
-            set_dotted(raw, k, v)
-        return type(self).from_dict(raw, where)
 
 
 def _lists_to_tuples(x):

@@ -51,7 +51,7 @@ def load_task_module(spec: str) -> list[str]:
         if spec.endswith(".py"):
             if not os.path.isfile(spec):
                 raise ValueError(f"task module {spec}: no such file")
-            name = f"djepa_user_tasks.{os.path.splitext(os.path.basename(spec))[0]}_{abs(hash(key)) % 10**8}"
+            name = f"djepa_user_tasks.m{len(_user_modules)}_{os.path.splitext(os.path.basename(spec))[0]}"
             loader_spec = importlib.util.spec_from_file_location(name, spec)
             module = importlib.util.module_from_spec(loader_spec)
             loader_spec.loader.exec_module(module)
