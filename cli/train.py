@@ -1,5 +1,5 @@
-"""`djepa train ...`: the JEPA encoder, the stage-0 world model, the stage-1 Dreamer Predictor and
-stage-2 action co-training. Every command resumes when rerun and prints a `--json` summary."""
+"""`djepa train ...`: the JEPA encoder, the stage-0 world model, the stage-1 Dreamer Predictor,
+stage-2 action co-training and the action-policy baselines (dp, demo-dp). Every command resumes when rerun and prints a `--json` summary."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from cli.common import (CONFIG_HELP, SET_HELP, emit_json, err, fail, fit_progres
                         yaml_sets)
 
 train_app = typer.Typer(help="Train the Demo-JEPA models: the JEPA encoder, the stage-0 world model, the "
-                             "stage-1 Dreamer Predictor and stage-2 action co-training.", no_args_is_help=True)
+                             "stage-1 Dreamer Predictor and stage-2 action co-training; and the baselines "
+                             "Diffusion Policy (dp) and Demo-DP.", no_args_is_help=True)
 
 
 def _check_encoder_sets(encoder: Path, overrides: list[str]) -> None:
@@ -156,3 +157,55 @@ def train_stage2_cmd(
 
     _train("stage 2", run, {"stage": "stage2", "pairs": str(pairs), "config": cfg.name,
                             "world_model": str(out_dir / "world_model.safetensors")}, as_json)
+
+
+def _train_policy(label: str, pairs: Path, out_dir: Path, config: str, overrides: list[str], max_steps, as_json,
+                  **source) -> None:
+    from demojepa.train.policy import train_policy
+
+    cfg = model_config(config, overrides)
+
+    def run(bar):
+        job = bar.add_task("encode frames", total=None)
+        return train_policy(str(pairs), cfg, out_dir, **{k: str(v) for k, v in source.items()}, max_steps=max_steps,
+                            progress=fit_progress(bar, "train"),
+                            encode_progress=lambda d, n: bar.update(job, completed=d, total=n))
+
+    _train(label, run, {"stage": label, "pairs": str(pairs), "config": cfg.name,
+                        "policy": str(out_dir / "policy.safetensors")}, as_json)
+
+
+@train_app.command("dp")
+def train_dp_cmd(
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store whose target store has actions (the target arm's demos)."),
+    encoder: Path = typer.Option(..., "--encoder", help="The stage-0 run whose frozen encoder the policy sees through "
+                                 "(the world model `eval imitate` runs with)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=CONFIG_HELP),
+    overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Baseline: Diffusion Policy on the target arm's demos of split.stage2_tasks (held-out scenes as
+    stages 0-2), conditioned on the frozen encoder's latents of the last policy.obs_frames frames and
+    the state; DDPM training (100 steps, squaredcos_cap_v2, epsilon), DDIM sampling, action chunks
+    run receding-horizon. Writes OUT/policy.* and OUT/encoder.*; evaluate with
+    `djepa eval imitate -m dp --dp OUT`."""
+    _train_policy("dp", pairs, out_dir, config, overrides, max_steps, as_json, encoder_spec=encoder)
+
+
+@train_app.command("demo-dp")
+def train_demo_dp_cmd(
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store whose target store has actions."),
+    stage1: Path = typer.Option(..., "--stage1", help="A stage-1 or stage-2 run: the frozen Dreamer Predictor whose "
+                                "goals condition the policy (and its encoder)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=CONFIG_HELP),
+    overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Baseline: Demo-DP, the Diffusion Policy of `train dp` conditioned in addition on the Dreamer
+    Predictor's latent goal from the source demo (paper, "Demo-DP"), on the same data. Writes
+    OUT/policy.*, OUT/encoder.*, OUT/dreamer.*; evaluate with `djepa eval imitate -m demo-dp --demo-dp OUT`."""
+    _train_policy("demo-dp", pairs, out_dir, config, overrides, max_steps, as_json, stage1=stage1)

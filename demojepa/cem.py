@@ -87,6 +87,16 @@ class CEMPlanner:
     def reset(self) -> None:
         self._previous = None
 
+    @property
+    def distance(self) -> str:
+        """The latent distance of the energy (the closed loop's goal test uses the same)."""
+        return self.cfg.distance
+
+    def act(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,
+            generator: torch.Generator | None = None) -> PlanResult:
+        """The closed loop's actor interface (`demojepa.imitate`): `plan`."""
+        return self.plan(z_t, s_t, goal, generator)
+
     def initial_mean(self) -> torch.Tensor:
         H = self.cfg.horizon
         if self.cfg.warm_start and self._previous is not None:

@@ -278,6 +278,49 @@ class ImitateConfig(_Strict):
         return self
 
 
+class PolicyConfig(_Strict):
+    """An action policy baseline (issue 19): a Diffusion Policy head (Chi et al.) over the frozen
+    encoder's patch latents of the last `obs_frames` frames and the arm's state, predicting a chunk
+    of `horizon` actions (the 7-D deltas of one recorded frame each) of which the first `execute` are
+    run before it predicts again (receding horizon). The head is diffusion_policy's transformer
+    variant, as the paper's Demo-DP table: the condition tokens (latents, state; with `goal` the
+    Dreamer Predictor's latent goal too) pass `cond_depth` self-attention layers once per chunk, the
+    noisy action tokens `depth` causal decoder layers cross-attending to them and to the diffusion
+    step's token. Training: DDPM with `diffusion_steps` steps, `beta_schedule`, `prediction`
+    (epsilon: the noise); inference: DDIM with `inference_steps` steps (diffusers' schedulers); the
+    saved weights are the exponential moving average of training's (`ema_decay`)."""
+
+    dim: int = 128
+    depth: int = 4                  # decoder layers over the action tokens (paper: 12)
+    cond_depth: int = 2             # self-attention layers over the condition tokens (paper: 8)
+    heads: int = 4                  # paper: 4
+    dropout_attn: float = 0.1       # paper: 0.3
+    horizon: int = 8                # actions predicted per chunk (paper: 1)
+    execute: int = 4                # actions run per chunk before predicting again
+    obs_frames: int = 2             # frames of history conditioned on
+    diffusion_steps: int = 100      # paper: 100
+    inference_steps: int = 10       # DDIM steps at inference
+    beta_schedule: Literal["squaredcos_cap_v2", "linear"] = "squaredcos_cap_v2"   # paper: squaredcos_cap_v2
+    prediction: Literal["epsilon", "sample"] = "epsilon"                         # paper: epsilon
+    goal: bool = False              # Demo-DP: also conditioned on the Dreamer Predictor's goal
+    ema_decay: float = 0.999        # the saved policy is this exponential moving average (diffusion_policy's; 0: off)
+    optim: OptimConfig = OptimConfig(batch_size=64, lr=3e-4, weight_decay=1e-3, total=2000, warmup=100)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.dim % self.heads:
+            raise ValueError("policy.dim must be divisible by policy.heads")
+        if min(self.depth, self.horizon, self.execute, self.obs_frames, self.inference_steps) < 1 or self.cond_depth < 0:
+            raise ValueError("policy.depth, horizon, execute, obs_frames, inference_steps must be >= 1, cond_depth >= 0")
+        if self.execute > self.horizon:
+            raise ValueError(f"policy.execute ({self.execute}) must be <= policy.horizon ({self.horizon})")
+        if not 1 <= self.inference_steps <= self.diffusion_steps:
+            raise ValueError("policy.inference_steps must be in [1, diffusion_steps]")
+        if not 0 <= self.dropout_attn < 1 or not 0 <= self.ema_decay < 1:
+            raise ValueError("policy.dropout_attn and policy.ema_decay must be in [0, 1)")
+        return self
+
+
 # The paper's simulation split (Table "main results"): grounding = both stages, bridging = stage I only,
 # zero-shot = neither (also every task not named here: lift, stack, door).
 PAPER_GROUNDING = ("basketball_in_hoop", "change_channel", "close_box")
@@ -343,6 +386,7 @@ class DemoJepaConfig(_Strict):
     split: SplitConfig = SplitConfig()
     plan: PlanConfig = PlanConfig()
     imitate: ImitateConfig = ImitateConfig()
+    policy: PolicyConfig = PolicyConfig()
     data: DataConfig = DataConfig()
     run: RunConfig = RunConfig()
 

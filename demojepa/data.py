@@ -235,3 +235,38 @@ class PairWindows(Dataset):
             w = slice(t0 + k, t0 + k + self.n + 1)
             out.update(h=self.h_t[w], state=self.states[w], action=self.actions[w])
         return out
+
+
+class PolicyWindows(Dataset):
+    """Action-policy samples (DP, Demo-DP) from paired episodes, on precomputed latents.
+
+    Sample (pair, k) for every target frame k of the pair: the target latents of frames
+    k-F+1..k (`z_hist` (F, N, D), the first frame repeated before the episode's start), the state
+    `s_k` and the recorded action chunk a_k..a_{k+H-1} (H, 7; zero past the episode's end, which is
+    "stay": an action is the state delta to the next frame). For Demo-DP's goal also z^t_k and the
+    source latents of `PairWindows` (temporal perturbation r; the future source frame clamped to the
+    episode's last)."""
+
+    def __init__(self, h_t: torch.Tensor, h_s: torch.Tensor, pairs: list[tuple[int, int, np.ndarray]],
+                 states: torch.Tensor, actions: torch.Tensor, horizon: int, obs_frames: int, n: int, r: int = 0):
+        self.h_t, self.h_s, self.pairs, self.states, self.actions = h_t, h_s, pairs, states, actions
+        self.horizon, self.obs_frames, self.n, self.r = horizon, obs_frames, n, r
+        self.index = np.array([(p, k) for p, (_, _, fm) in enumerate(pairs) for k in range(len(fm))],
+                              dtype=np.int64).reshape(-1, 2)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, item) -> dict:
+        i, seed = item if isinstance(item, tuple) else (item, None)
+        p, k = (int(x) for x in self.index[i])
+        t0, s0, fm = self.pairs[p]
+        L = len(fm)
+        hist = [t0 + max(k - j, 0) for j in range(self.obs_frames - 1, -1, -1)]
+        chunk = torch.zeros(self.horizon, self.actions.shape[1])
+        m = min(self.horizon, L - k)
+        chunk[:m] = self.actions[t0 + k:t0 + k + m]
+        delta = int(np.random.default_rng(seed).integers(-self.r, self.r + 1)) if self.r and seed is not None else 0
+        si, sj = int(fm[min(max(k + delta, 0), L - 1)]), int(fm[min(k + self.n, L - 1)])
+        return {"z_hist": self.h_t[hist], "state": self.states[t0 + k], "actions": chunk,
+                "z_t": self.h_t[t0 + k], "z_s": self.h_s[s0 + si], "z_sn": self.h_s[s0 + sj]}

@@ -5,18 +5,23 @@ scene. With `i = 0` and `z^t = LN(E(o^t))`:
 
     while i + Delta <= N - 1 and steps < limit:
         goal = goal source at (i, z^t)   -- recomputed only when i advanced (else the predictor is bypassed)
-        a* = CEM(F_wm, z^t, s^t, goal)   -- `planning.CEMPlanner`
+        a* = actor(z^t, s^t, goal)       -- CEM(F_wm, z^t, s^t, goal): `cem.CEMPlanner`, or a policy
         execute a*_0 for one recorded-frame period, observe o^t_next, s^t_next
         D = d(z^t_next, goal);  advance i when D < epsilon
         stop early when the task's own success check holds
     (with `hold_last`, at the demo's end the loop keeps planning to the last goal until the task
     succeeds or the step limit: the paper's deploy code)
 
-Goal sources (the registry `GOAL_SOURCES`, `register_goal_source` adds one): `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
+Methods (the registry `METHODS`; `register_method` adds one) pair a goal source with an actor.
+Goal sources: `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
 `demojepa-meanpool` = the same with a mean-pool-fusion predictor; `naive` = `z^s_{i+Delta}` (plan
 straight to the source arm's latent); `oracle` = the paired *target* recording's latent of the
 frame matched to source frame `i + Delta` (privileged: for reference only); `random` = no goal,
-actions drawn from the planner's initial distribution (a floor).
+actions drawn from the planner's initial distribution (a floor). Actors: the CEM planner on the
+world model (every method above but `random`), or an action policy (`demojepa.policy.PolicyActor`:
+`dp`, a Diffusion Policy with no goal, and `demo-dp`, one conditioned on the Dreamer Predictor's
+goal, which advances as the planner's does). The loop does not care which: an actor maps
+`(z^t, s^t, goal)` to the next action.
 
 `TargetArm` is the target robot in its MuJoCo scene: an action `[dxyz, drpy, dgripper]` moves the
 measured tool pose `s_k` to `apply_action(s_k, a)` over the `CONTROL_HZ / fps` control ticks of one
@@ -104,9 +109,8 @@ class TargetArm:
 
 # ---------------------------------------------------------------------- goal sources
 class GoalSource:
-    """`goal(i, z_t)`: the latent goal (N, D) for source index i and the current target latents."""
-
-    needs_planner = True
+    """`goal(i, z_t)`: the latent goal (N, D) for source index i and the current target latents
+    (None: the method has no goal, and its goal index never advances)."""
 
     def goal(self, i: int, z_t: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
@@ -155,12 +159,32 @@ class OracleGoals(GoalSource):
 
 
 class RandomGoals(GoalSource):
-    """No goal: the random-action floor (actions from the planner's initial distribution)."""
-
-    needs_planner = False
+    """The random-action floor's goal: the current latent (its index advances when the frame barely
+    changes; the actor ignores it)."""
 
     def goal(self, i, z_t):
         return z_t
+
+
+class NoGoal(GoalSource):
+    """No goal at all: a policy that acts on what it sees (`dp`) runs until success or the step limit."""
+
+    def goal(self, i, z_t):
+        return None
+
+
+# ---------------------------------------------------------------------- actors
+class RandomActor:
+    """Actions drawn from the planner's initial distribution, no world model."""
+
+    def __init__(self, planner: CEMPlanner):
+        self.planner, self.distance = planner, planner.cfg.distance
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, z_t, s_t, goal, generator=None):
+        return self.planner.random(generator)
 
 
 # ---------------------------------------------------------------------- the registry
@@ -177,52 +201,80 @@ class Prompt:
 
 
 @dataclass(frozen=True)
-class GoalSpec:
-    """A registered goal source: `build(models, prompt) -> GoalSource`; `model` names the field of
-    `demojepa.runs.Models` it needs (given by the evaluation's flag of that name), if any."""
+class MethodSpec:
+    """A registered method of `djepa eval imitate`: `build(models, prompt) -> GoalSource`; `actor(models,
+    cfg) -> actor` (`reset()`, `act(z_t, s_t, goal, generator) -> PlanResult`, `distance`), None for the
+    CEM planner on the world model; `model` names the field of `demojepa.runs.Models` it needs (given
+    by the evaluation's flag of that name), if any."""
 
     name: str
     build: Callable
     model: str | None = None
+    actor: Callable | None = None
 
 
-GOAL_SOURCES: dict[str, GoalSpec] = {}
+METHODS: dict[str, MethodSpec] = {}
 
 
-def register_goal_source(name: str, model: str | None = None):
-    """Decorator: register `build(models, prompt) -> GoalSource` as method `name` of `djepa eval imitate`."""
+def register_method(name: str, model: str | None = None, actor: Callable | None = None):
+    """Decorator: register `build(models, prompt) -> GoalSource` as method `name` of `djepa eval
+    imitate`, acted on by `actor(models, cfg)` (default: the CEM planner)."""
     def deco(build):
-        if name in GOAL_SOURCES:
-            raise ValueError(f"goal source {name!r} is registered twice")
-        GOAL_SOURCES[name] = GoalSpec(name, build, model)
+        if name in METHODS:
+            raise ValueError(f"method {name!r} is registered twice")
+        METHODS[name] = MethodSpec(name, build, model, actor)
         return build
 
     return deco
 
 
-@register_goal_source("demojepa", model="predictor")
+def make_actor(spec: MethodSpec, models, cfg):
+    """The actor of method `spec` (the CEM planner on `models.world_model` unless it names one)."""
+    return spec.actor(models, cfg) if spec.actor else CEMPlanner(cfg.plan, models.world_model)
+
+
+@register_method("demojepa", model="predictor")
 def _dreamer(models, prompt: Prompt) -> GoalSource:
     return DreamerGoals(models.predictor, prompt.z_s, prompt.delta)
 
 
-@register_goal_source("demojepa-meanpool", model="meanpool")
+@register_method("demojepa-meanpool", model="meanpool")
 def _dreamer_meanpool(models, prompt: Prompt) -> GoalSource:
     return DreamerGoals(models.meanpool, prompt.z_s, prompt.delta)
 
 
-@register_goal_source("naive")
+@register_method("naive")
 def _naive(models, prompt: Prompt) -> GoalSource:
     return NaiveGoals(prompt.z_s, prompt.delta)
 
 
-@register_goal_source("oracle")
+@register_method("oracle")
 def _oracle(models, prompt: Prompt) -> GoalSource:
     return OracleGoals(prompt.target_latents(), prompt.frame_map, prompt.delta)
 
 
-@register_goal_source("random")
+@register_method("random", actor=lambda models, cfg: RandomActor(CEMPlanner(cfg.plan, models.world_model)))
 def _random(models, prompt: Prompt) -> GoalSource:
     return RandomGoals()
+
+
+def _policy_actor(field: str):
+    def build(models, cfg):
+        from demojepa.policy import PolicyActor
+
+        return PolicyActor(getattr(models, field).policy, cfg.plan.distance)
+
+    return build
+
+
+@register_method("dp", model="dp", actor=_policy_actor("dp"))
+def _dp(models, prompt: Prompt) -> GoalSource:
+    return NoGoal()
+
+
+@register_method("demo-dp", model="demo_dp", actor=_policy_actor("demo_dp"))
+def _demo_dp(models, prompt: Prompt) -> GoalSource:
+    return DreamerGoals(models.demo_dp.predictor, prompt.z_s, prompt.delta)
 
 
 # ---------------------------------------------------------------------- the loop
@@ -234,7 +286,7 @@ class StepLog:
 
     k: int
     i: int
-    distance: float
+    distance: float | None          # None: the method has no goal
     energies: list[float]
     action: list[float]
     advanced: bool
@@ -262,7 +314,11 @@ class Rollout:
                 "advances": sum(s.advanced for s in self.log), "seconds": self.seconds,
                 "energy_first_iter": float(np.mean([x[0] for x in e])) if e else None,
                 "energy_last_iter": float(np.mean([x[-1] for x in e])) if e else None,
-                "distance_mean": float(np.mean([s.distance for s in self.log])) if self.log else None}
+                "distance_mean": _mean([s.distance for s in self.log if s.distance is not None])}
+
+
+def _mean(xs: list[float]) -> float | None:
+    return float(np.mean(xs)) if xs else None
 
 
 def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int) -> dict:
@@ -321,11 +377,12 @@ def demo_epsilon(z_s: torch.Tensor, cfg: ImitateConfig, distance: str) -> tuple[
     return (cfg.epsilon_scale * motion if cfg.epsilon_scale > 0 else cfg.epsilon), motion
 
 
-def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, planner: CEMPlanner,
+def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, actor,
             source_length: int, delta: int, cfg: ImitateConfig, seed: int = 0,
             on_step: Callable[[StepLog], None] | None = None, epsilon: float | None = None) -> Rollout:
-    """Run Algorithm 3 on `arm` (`observe`, `execute`, `success`); `encode(rgb) -> (N, D)` latents.
-    The goal counts as reached on the planner's own energy (`plan.distance`) below `epsilon` (default
+    """Run Algorithm 3 on `arm` (`observe`, `execute`, `success`); `encode(rgb) -> (N, D)` latents;
+    `actor` (a `CEMPlanner`, `RandomActor`, `PolicyActor`) chooses each action.
+    The goal counts as reached on the actor's distance (`plan.distance`) below `epsilon` (default
     `cfg.epsilon`; the evaluation passes the per-demo value when `cfg.epsilon_scale` is set). Returns
     the rollout; a failure inside (IK, physics) is a failed rollout with its reason."""
     limit = step_limit(source_length, delta, cfg)
@@ -333,7 +390,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
     gen = torch.Generator().manual_seed(seed)
     out = Rollout(False, "step_limit", source_length=source_length, delta=delta)
     t0 = time.perf_counter()
-    planner.reset()
+    actor.reset()
     try:
         rgb, s = arm.observe()
         out.frames.append(rgb)
@@ -344,17 +401,14 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
         i, waited = 0, 0
         goal = goals.goal(i, z)
         for k in range(limit):
-            if goals.needs_planner:
-                plan = planner.plan(z, torch.as_tensor(s, dtype=torch.float32), goal, gen)
-            else:
-                plan = planner.random(gen)
+            plan = actor.act(z, torch.as_tensor(s, dtype=torch.float32), goal, gen)
             action = plan.actions[0].double().numpy()
             arm.execute(action)
             rgb, s = arm.observe()
             z_next = encode(rgb)
-            D = float(energy(z_next, goal, planner.cfg.distance))
+            D = None if goal is None else float(energy(z_next, goal, actor.distance))
             waited += 1
-            advanced = D < epsilon or (cfg.patience > 0 and waited >= cfg.patience)
+            advanced = D is not None and (D < epsilon or (cfg.patience > 0 and waited >= cfg.patience))
             if advanced:
                 i, waited = i + 1, 0
             walked = i + delta > source_length - 1      # the last goal was reached: the demo is walked through

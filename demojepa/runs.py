@@ -7,6 +7,8 @@ they were trained on, side by side, each as `<name>.safetensors` + `<name>.json`
     stage 0       encoder.*  world_model.*           (F_wm)
     stage 1       encoder.*  dreamer.*               (P_theta)
     stage 2       encoder.*  world_model.*  dreamer.* (F_wm fine-tuned, P_theta frozen: all the planner needs)
+    dp            encoder.*  policy.*                (the Diffusion Policy baseline)
+    demo-dp       encoder.*  policy.*  dreamer.*     (Demo-DP and the predictor whose goals it was trained on)
 
 Training checkpoints (`ckpt_*`, resumable) live in the same directory (`demojepa.train.loop`).
 Evaluations and the planner read runs only through this module: `load_world_model`,
@@ -26,7 +28,7 @@ from demojepa.config import DemoJepaConfig, DreamerConfig, WorldModelConfig
 from demojepa.encoder import VisionTransformer
 from demojepa.encoder_io import load_with_encoder, same_weights
 
-ENCODER, WORLD_MODEL, DREAMER = "encoder", "world_model", "dreamer"
+ENCODER, WORLD_MODEL, DREAMER, POLICY = "encoder", "world_model", "dreamer", "policy"
 
 
 def run_root(path: str | Path) -> Path:
@@ -54,6 +56,10 @@ def save_world_model(run_dir: str | Path, wm: torch.nn.Module, meta: dict) -> Pa
 
 def save_dreamer(run_dir: str | Path, predictor: torch.nn.Module, meta: dict) -> Path:
     return save_model(Path(run_dir) / DREAMER, predictor.state_dict(), {"kind": DREAMER, **meta})
+
+
+def save_policy(run_dir: str | Path, policy: torch.nn.Module, meta: dict) -> Path:
+    return save_model(Path(run_dir) / POLICY, policy.state_dict(), {"kind": POLICY, **meta})
 
 
 def copy_models(run_dir: str | Path, *sources: tuple[str | Path, str]) -> None:
@@ -84,6 +90,29 @@ def load_dreamer(path: str | Path, device: torch.device | None = None):
                              lambda meta, enc: DreamerPredictor(DreamerConfig(**meta["dreamer"]), enc), device)
 
 
+def load_policy(path: str | Path, device: torch.device | None = None):
+    """(encoder, policy, meta) of a finished `djepa train dp` / `demo-dp` run."""
+    from demojepa.config import PolicyConfig
+    from demojepa.policy import DiffusionPolicy
+
+    return load_with_encoder(path, POLICY, lambda meta, enc: DiffusionPolicy(PolicyConfig(**meta["policy"]), enc),
+                             device)
+
+
+@dataclass
+class LoadedPolicy:
+    """An action policy's run: the policy, its JSON and, for Demo-DP, the Dreamer Predictor it was
+    trained with (its goals are the policy's condition)."""
+
+    policy: torch.nn.Module
+    meta: dict
+    predictor: torch.nn.Module | None = None
+    predictor_meta: dict | None = None
+
+
+POLICY_METHODS = {"dp": "dp", "demo_dp": "demo-dp"}   # Models field -> the method its run must hold
+
+
 @dataclass
 class Models:
     """Everything a closed-loop rollout may need, loaded once per process: `E`, `F_wm` and the
@@ -96,15 +125,19 @@ class Models:
     predictor_meta: dict | None = None
     meanpool: torch.nn.Module | None = None
     meanpool_meta: dict | None = None
+    dp: LoadedPolicy | None = None
+    demo_dp: LoadedPolicy | None = None
 
     def predictor_metas(self) -> list[dict]:
-        return [m for m in (self.predictor_meta, self.meanpool_meta) if m is not None]
+        demo = self.demo_dp.predictor_meta if self.demo_dp else None
+        return [m for m in (self.predictor_meta, self.meanpool_meta, demo) if m is not None]
 
 
 def load_models(world_model: str | Path, predictor: str | Path | None = None, meanpool: str | Path | None = None,
-                device: torch.device | None = None) -> Models:
-    """The world model's run and the predictors' runs; all must share one encoder (the goals and the
-    world model's latents must live in the same space)."""
+                device: torch.device | None = None, *, dp: str | Path | None = None,
+                demo_dp: str | Path | None = None) -> Models:
+    """The world model's run, the predictors' and the action policies' runs; all must share one
+    encoder (the goals, the policies' inputs and the world model's latents live in one space)."""
     device = device or torch.device("cpu")
     encoder, wm, wm_meta = load_world_model(world_model, device)
     models = Models(encoder, wm, wm_meta)
@@ -117,4 +150,17 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
                                       f"stage-2 run, which holds both)")
             setattr(models, name, pred)
             setattr(models, f"{name}_meta", meta)
+    for name, path in (("dp", dp), ("demo_dp", demo_dp)):
+        if path:
+            enc_p, policy, meta = load_policy(path, device)
+            if meta.get("method") != POLICY_METHODS[name]:
+                raise CheckpointError(f"--{name.replace('_', '-')} {path} is a {meta.get('method')} run; "
+                                      f"train one with `djepa train {POLICY_METHODS[name]}`")
+            if not same_weights(encoder, enc_p):
+                raise CheckpointError(f"the {POLICY_METHODS[name]} run {path} was trained on another encoder than "
+                                      f"the world model {world_model} (its latents are the policy's input)")
+            loaded = LoadedPolicy(policy, meta)
+            if meta.get("method") == "demo-dp":
+                _, loaded.predictor, loaded.predictor_meta = load_dreamer(path, device)
+            setattr(models, name, loaded)
     return models

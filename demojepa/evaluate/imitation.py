@@ -28,7 +28,7 @@ import numpy as np
 
 from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict, with_new_defaults
 from demojepa.evaluate.report import SUITES, summarise, write_reports
-from demojepa.imitate import GOAL_SOURCES, ImitationError, check_epsilon, demo_motion, step_limit
+from demojepa.imitate import METHODS, ImitationError, check_epsilon, demo_motion, step_limit
 from demojepa.runs import Models
 
 SUITE_ALIASES = {"grounding": ("grounding",), "bridging": ("bridging",), "zeroshot": ("zero_shot",),
@@ -66,6 +66,8 @@ class Context:
     out: str
     seed: int
     threads: int = 0                 # torch threads per worker (0: leave torch's default)
+    dp: str | None = None            # the action policies' runs (`dp`, `demo-dp`)
+    demo_dp: str | None = None
 
 
 # ---------------------------------------------------------------------- inputs
@@ -75,14 +77,32 @@ def suites_of(name: str) -> tuple[str, ...]:
     return SUITE_ALIASES[name]
 
 
-def check_methods(methods: list[str], predictor: str | None, meanpool: str | None) -> None:
+MODEL_FLAGS = {"predictor": "a stage-1 or stage-2 run with a conv3d Dreamer Predictor",
+               "meanpool": "a stage-1 run with a meanpool Dreamer Predictor",
+               "dp": "a `djepa train dp` run", "demo_dp": "a `djepa train demo-dp` run"}
+
+
+def check_methods(methods: list[str], **runs: str | None) -> None:
+    """Every method is registered and has the run its `model` flag names (`runs`: flag -> path)."""
     for m in methods:
-        if m not in GOAL_SOURCES:
-            raise ImitationError(f"unknown method {m!r}; methods: {', '.join(GOAL_SOURCES)}")
-        flag = GOAL_SOURCES[m].model
-        if flag and not {"predictor": predictor, "meanpool": meanpool}[flag]:
-            raise ImitationError(f"method {m!r} needs --{flag} (a stage-1 or stage-2 run with a "
-                                 f"{'conv3d' if flag == 'predictor' else 'meanpool'} Dreamer Predictor)")
+        if m not in METHODS:
+            raise ImitationError(f"unknown method {m!r}; methods: {', '.join(METHODS)}")
+        flag = METHODS[m].model
+        if flag and not runs.get(flag):
+            raise ImitationError(f"method {m!r} needs --{flag.replace('_', '-')} ({MODEL_FLAGS[flag]})")
+
+
+def check_policy_scenes(models: Models, jobs: list[Job]) -> None:
+    """An action policy must not have trained on a scene it is evaluated on."""
+    for name in ("dp", "demo_dp"):
+        loaded = getattr(models, name)
+        if loaded is None:
+            continue
+        seen = set(loaded.meta.get("train_target_episodes", [])) & {j.target_episode for j in jobs}
+        if seen:
+            raise ImitationError(f"the {loaded.meta.get('method')} policy trained on {len(seen)} of the evaluation's "
+                                 f"scenes (target episodes {sorted(seen)[:5]}...): train it with the world model's "
+                                 f"data.val_fraction and run.seed, so that both hold out the same scenes")
 
 
 def default_predictor(world_model: str | Path, methods: list[str]) -> str | None:
@@ -158,10 +178,11 @@ def _worker_state(ctx: Context) -> dict:
     from pipelines.workers import worker_cache
 
     cache = worker_cache("imitation", dict)
-    key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.pairs)
+    key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.dp, ctx.demo_dp, ctx.pairs)
     if cache.get("key") != key:
         cache.clear()
-        cache.update(key=key, models=load_models(ctx.world_model, ctx.predictor, ctx.meanpool), pairs=open_pairs(ctx.pairs), scenes=SceneCache())
+        models = load_models(ctx.world_model, ctx.predictor, ctx.meanpool, dp=ctx.dp, demo_dp=ctx.demo_dp)
+        cache.update(key=key, models=models, pairs=open_pairs(ctx.pairs), scenes=SceneCache())
     return cache
 
 
@@ -169,8 +190,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import Prompt, TargetArm, demo_epsilon, imitate, tracking
-    from demojepa.cem import CEMPlanner
+    from demojepa.imitate import Prompt, TargetArm, demo_epsilon, imitate, make_actor, tracking
     from pipelines.camera import CameraSpec
 
     ctx, job = item
@@ -192,7 +212,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
         with torch.inference_mode():
             return encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
 
-    goals = GOAL_SOURCES[job.method].build(models, Prompt(z_s, delta, pair["frame_map"], target_latents))
+    spec = METHODS[job.method]
+    goals = spec.build(models, Prompt(z_s, delta, pair["frame_map"], target_latents))
     t_attrs = pairs.target.attrs
     arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]),
                     camera=CameraSpec.from_attrs(t_attrs["camera"]),
@@ -203,10 +224,9 @@ def run_job(item: tuple[Context, Job]) -> dict:
         with torch.inference_mode():
             return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
 
-    planner = CEMPlanner(cfg.plan, wm)
     eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance)
-    rollout = imitate(arm, encode, goals, planner, len(src), delta, cfg.imitate, seed=ctx.seed + job.pair,
-                      epsilon=eps)
+    rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg), len(src), delta, cfg.imitate,
+                      seed=ctx.seed + job.pair, epsilon=eps)
     record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion,
               **tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta),
               "log": [asdict(s) for s in rollout.log]}
@@ -226,6 +246,7 @@ def _failed(item: tuple[Context, Job], reason: str) -> dict:
 # ---------------------------------------------------------------------- the run
 def _identity(ctx: Context, delta: int) -> dict:
     return {"world_model": ctx.world_model, "predictor": ctx.predictor, "meanpool": ctx.meanpool,
+            **{k: v for k, v in (("dp", ctx.dp), ("demo_dp", ctx.demo_dp)) if v},   # absent: older runs match
             "pairs": ctx.pairs, "plan": ctx.config["plan"], "imitate": ctx.config["imitate"],
             "delta": delta, "seed": ctx.seed}
 
@@ -245,7 +266,8 @@ def _read_done(path: Path) -> dict[str, dict]:
 
 def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaConfig, *,
                    methods: list[str], suite: str = "all", episodes: int = 5, workers: int = 1,
-                   predictor: str | None = None, meanpool: str | None = None, tasks: list[str] | None = None,
+                   predictor: str | None = None, meanpool: str | None = None, dp: str | None = None,
+                   demo_dp: str | None = None, tasks: list[str] | None = None,
                    videos: int = 1, seed: int = 0, progress: Callable[[dict], None] | None = None) -> dict:
     """Run (or resume) the evaluation; returns the summary written to `out/results.json`."""
     from pipelines.locking import locked_directory
@@ -253,16 +275,18 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
 
     suites = suites_of(suite)
     predictor = predictor or default_predictor(world_model, methods)
-    check_methods(methods, predictor, meanpool)
+    check_methods(methods, predictor=predictor, meanpool=meanpool, dp=dp, demo_dp=demo_dp)
     if episodes < 1:
         raise ImitationError(f"episodes must be >= 1, got {episodes}")
     ctx = Context(str(world_model), predictor and str(predictor), meanpool and str(meanpool), str(pairs),
-                  cfg.to_dict(), str(out), seed, threads=1 if workers > 1 else 0)
+                  cfg.to_dict(), str(out), seed, threads=1 if workers > 1 else 0, dp=dp and str(dp),
+                  demo_dp=demo_dp and str(demo_dp))
     # load (and check) the models here, once: mismatched stages fail before any rollout, and the
     # in-process pool of `workers = 1` reuses them
     st = _worker_state(ctx)
     delta, split = predictor_delta_and_split(st["models"], cfg)
     jobs = held_out_jobs(st["pairs"], st["models"].wm_meta, split, suites, methods, episodes, tasks, videos)
+    check_policy_scenes(st["models"], jobs)
     source = st["pairs"].source
     for j in {j.pair: j for j in jobs}.values():  # the step limit must let every demo finish
         ss = source.episode_slice(j.source_episode)
@@ -315,6 +339,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
             pool.close()
         summary = summarise([results[j.key] for j in jobs], methods, split)
         summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
+                        "dp": dp, "demo_dp": demo_dp,
                         "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
                         "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json"),
                         "out": str(out)})

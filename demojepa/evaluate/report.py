@@ -35,11 +35,11 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
         "mean_energy_first_vs_last_iteration": (
             [float(np.mean([r["energy_first_iter"] for r in planned])),
              float(np.mean([r["energy_last_iter"] for r in planned]))] if planned else None),
-        # fraction of the demo walked through (goal index reached); `random` has no goals, so none
-        "progress_on_successes": _mean([_progress(r) for r in records if r["success"] and r["method"] != "random"]),
-        "progress_on_failures": _mean([_progress(r) for r in records if not r["success"] and r["method"] != "random"]),
+        # fraction of the demo walked through (goal index reached); only for methods that follow goals
+        "progress_on_successes": _mean([_progress(r) for r in records if r["success"] and _follows_goals(r)]),
+        "progress_on_failures": _mean([_progress(r) for r in records if not r["success"] and _follows_goals(r)]),
     }
-    per_method = {m: {"progress": None if m == "random" else _mean([_progress(r) for r in rs]),
+    per_method = {m: {"progress": _mean([_progress(r) for r in rs if _follows_goals(r)]),
                       "distance_mean": _mean([r.get("distance_mean") for r in rs]),
                       "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")])}
                   for m in methods if (rs := [r for r in records if r["method"] == m])}
@@ -53,6 +53,11 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
     return {"per_task": per_task, "suites": suites, "per_method": per_method, "sanity": sanity,
             "reasons": {m: dict(v) for m, v in reasons.items()}, "rollouts": len(records),
             "videos": sorted(r["video"] for r in records if r.get("video"))}
+
+
+def _follows_goals(r: dict) -> bool:
+    """`random` has no real goal; an action policy without one (`dp`) logs no goal distance."""
+    return r["method"] != "random" and r.get("distance_mean") is not None
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:

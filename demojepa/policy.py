@@ -1,0 +1,193 @@
+"""Action policies for the paper's baselines (issue 19): Diffusion Policy (DP) and Demo-DP.
+
+Both map what the target arm sees to its actions, with no world model and no planner: the frozen
+encoder's latents `z_{t-F+1..t}` (F = `obs_frames`, each (N, D), layer-normed as every stage's) and
+the arm's state `s_t` (7,) condition a diffusion model over a chunk `a_{t:t+H-1}` (H, 7) of the
+V-JEPA 2-AC action deltas (m, rad, closing fraction; world frame). Demo-DP adds the Dreamer
+Predictor's latent goal `P(z^t, z^s_i, z^s_{i+Delta})` (N, D) from the source demo to the condition
+(paper, "Demo-DP"): the goal the planner steers toward becomes a conditioning signal instead.
+
+The denoiser is diffusion_policy's transformer variant (the paper's Demo-DP table: causal attention
+over the action tokens, condition layers, time conditioning): the condition tokens -- F x N latent
+tokens, one state token, with Demo-DP N goal tokens -- pass `cond_depth` self-attention layers once
+per chunk (`condition`); the noisy action tokens pass `depth` causal decoder layers that
+cross-attend to them and to the diffusion step's token (`forward`). Actions are scaled to [-1, 1]
+per dimension by the training actions' range (buffers saved with the weights), states standardised.
+
+Training adds DDPM noise (diffusers' `DDPMScheduler`: `diffusion_steps`, `beta_schedule`,
+`prediction` = epsilon, the paper's settings) and regresses it; inference runs diffusers'
+`DDIMScheduler` for `inference_steps` steps, as diffusion_policy does. `PolicyActor` executes the
+first `execute` actions of each chunk and predicts again (receding horizon): the actor of the
+closed-loop harness (`demojepa.imitate`), in place of the CEM planner.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from demojepa.cem import PlanResult
+from demojepa.config import EncoderConfig, PolicyConfig
+
+ACTION_DIM = 7
+
+
+def tokens_per_frame(enc: EncoderConfig) -> int:
+    return (enc.img_size // enc.patch_size) ** 2
+
+
+def _schedulers(cfg: PolicyConfig):
+    """(DDPM for training, DDIM for inference), on one noise schedule; diffusers is imported here only."""
+    from diffusers import DDIMScheduler, DDPMScheduler
+
+    kw = dict(num_train_timesteps=cfg.diffusion_steps, beta_schedule=cfg.beta_schedule,
+              prediction_type=cfg.prediction, clip_sample=True)
+    ddim = DDIMScheduler(**kw, set_alpha_to_one=True)
+    ddim.set_timesteps(cfg.inference_steps)
+    return DDPMScheduler(**kw), ddim
+
+
+def _time_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal embedding of diffusion steps t (B,) -> (B, dim)."""
+    half = dim // 2
+    freq = torch.exp(-math.log(10_000.0) * torch.arange(half, device=t.device, dtype=torch.float32) / max(half - 1, 1))
+    x = t.float()[:, None] * freq[None]
+    return torch.cat([x.sin(), x.cos()], dim=-1)
+
+
+def _layer(dim: int, heads: int, dropout: float, decoder: bool) -> nn.Module:
+    cls = nn.TransformerDecoderLayer if decoder else nn.TransformerEncoderLayer
+    return cls(dim, heads, dim_feedforward=4 * dim, dropout=dropout, activation="gelu", batch_first=True,
+               norm_first=True)
+
+
+class DiffusionPolicy(nn.Module):
+    """The denoiser `eps_theta(a^k, k | z_{t-F+1..t}, s_t[, goal])` and its sampler (module docstring)."""
+
+    def __init__(self, cfg: PolicyConfig, enc: EncoderConfig):
+        super().__init__()
+        self.cfg, self.enc = cfg, enc
+        d, n = cfg.dim, tokens_per_frame(enc)
+        self.obs_in = nn.Linear(enc.embed_dim, d)
+        self.obs_pos = nn.Parameter(torch.zeros(cfg.obs_frames * n, d))
+        self.state_in = nn.Linear(ACTION_DIM, d)
+        if cfg.goal:
+            self.goal_in = nn.Linear(enc.embed_dim, d)
+            self.goal_pos = nn.Parameter(torch.zeros(n, d))
+        self.cond = nn.TransformerEncoder(_layer(d, cfg.heads, cfg.dropout_attn, False), cfg.cond_depth,
+                                          enable_nested_tensor=False) if cfg.cond_depth else None
+        self.time_mlp = nn.Sequential(nn.Linear(d, 4 * d), nn.Mish(), nn.Linear(4 * d, d))
+        self.action_in = nn.Linear(ACTION_DIM, d)
+        self.action_pos = nn.Parameter(torch.zeros(cfg.horizon, d))
+        self.decoder = nn.TransformerDecoder(_layer(d, cfg.heads, cfg.dropout_attn, True), cfg.depth)
+        self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, ACTION_DIM))
+        self.register_buffer("causal", torch.triu(torch.full((cfg.horizon, cfg.horizon), float("-inf")), 1),
+                             persistent=False)
+        # normalisation, set from the training data (`fit_normalisation`) and saved with the weights
+        self.register_buffer("action_low", -torch.ones(ACTION_DIM))
+        self.register_buffer("action_high", torch.ones(ACTION_DIM))
+        self.register_buffer("state_mean", torch.zeros(ACTION_DIM))
+        self.register_buffer("state_std", torch.ones(ACTION_DIM))
+        for p in (self.obs_pos, self.action_pos, *([self.goal_pos] if cfg.goal else [])):
+            nn.init.normal_(p, std=0.02)
+        self._sched = None
+
+    # ------------------------------------------------------------------ normalisation
+    @torch.no_grad()
+    def fit_normalisation(self, actions: torch.Tensor, states: torch.Tensor) -> None:
+        """Per-dimension action range -> [-1, 1] and state standardisation from training rows (M, 7);
+        a dimension that never moves (frozen rotation) keeps a unit range."""
+        lo, hi = actions.amin(0), actions.amax(0)
+        flat = (hi - lo) < 1e-6
+        self.action_low.copy_(torch.where(flat, lo - 1, lo))
+        self.action_high.copy_(torch.where(flat, hi + 1, hi))
+        self.state_mean.copy_(states.mean(0))
+        self.state_std.copy_(states.std(0).clamp_min(1e-3))
+
+    def normalise(self, actions: torch.Tensor) -> torch.Tensor:
+        return 2 * (actions - self.action_low) / (self.action_high - self.action_low) - 1
+
+    def denormalise(self, x: torch.Tensor) -> torch.Tensor:
+        return (x.clamp(-1, 1) + 1) / 2 * (self.action_high - self.action_low) + self.action_low
+
+    @property
+    def schedulers(self):
+        if self._sched is None:
+            self._sched = _schedulers(self.cfg)
+        return self._sched
+
+    # ------------------------------------------------------------------ the network
+    def condition(self, z_hist: torch.Tensor, state: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        """Condition tokens (B, M, dim) from latents (B, F, N, D), states (B, 7) and, for Demo-DP,
+        goals (B, N, D)."""
+        B, Fr, N, _ = z_hist.shape
+        if Fr != self.cfg.obs_frames or N != tokens_per_frame(self.enc):
+            raise ValueError(f"the policy conditions on {self.cfg.obs_frames} frames of "
+                             f"{tokens_per_frame(self.enc)} tokens, got {Fr} of {N}")
+        parts = [self.obs_in(z_hist.reshape(B, Fr * N, -1)) + self.obs_pos,
+                 self.state_in((state - self.state_mean) / self.state_std)[:, None]]
+        if self.cfg.goal:
+            if goal is None:
+                raise ValueError("a Demo-DP policy needs the Dreamer Predictor's goal")
+            parts.append(self.goal_in(goal) + self.goal_pos)
+        memory = torch.cat(parts, dim=1)
+        return self.cond(memory) if self.cond is not None else memory
+
+    def forward(self, noisy: torch.Tensor, k: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        """The denoiser's output (B, H, 7) for normalised noisy actions (B, H, 7) at diffusion steps k (B,)."""
+        t_tok = self.time_mlp(_time_embedding(k, self.cfg.dim))[:, None]
+        x = self.action_in(noisy) + self.action_pos
+        x = self.decoder(x, torch.cat([t_tok, memory], dim=1), tgt_mask=self.causal)
+        return self.head(x)
+
+    # ------------------------------------------------------------------ training and sampling
+    def loss(self, actions: torch.Tensor, memory: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The DDPM loss for recorded action chunks (B, H, 7): noise at a random step, regress the
+        noise (`epsilon`) or the clean chunk (`sample`)."""
+        ddpm, _ = self.schedulers
+        a0 = self.normalise(actions)
+        noise = torch.randn(a0.shape, generator=generator).to(a0.device)
+        k = torch.randint(0, self.cfg.diffusion_steps, (len(a0),), generator=generator).to(a0.device)
+        noisy = ddpm.add_noise(a0, noise, k)
+        target = noise if self.cfg.prediction == "epsilon" else a0
+        return ((self(noisy, k, memory) - target) ** 2).mean()
+
+    @torch.no_grad()
+    def sample(self, memory: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Action chunks (B, H, 7), in action units, by `inference_steps` DDIM steps from noise."""
+        _, ddim = self.schedulers
+        x = torch.randn((len(memory), self.cfg.horizon, ACTION_DIM), generator=generator).to(memory.device)
+        for k in ddim.timesteps:
+            out = self(x, k.expand(len(x)).to(memory.device), memory)
+            x = ddim.step(out, k, x).prev_sample
+        return self.denormalise(x)
+
+
+class PolicyActor:
+    """The closed loop's actor for a `DiffusionPolicy`: keeps the last `obs_frames` latents, predicts a
+    chunk when the previous one's first `execute` actions are spent, returns one action per call.
+    `distance` is the latent distance of the loop's goal test (Demo-DP's goal index advances as the
+    planner's does)."""
+
+    def __init__(self, policy: DiffusionPolicy, distance: str = "l1"):
+        self.policy, self.distance = policy, distance
+        self.reset()
+
+    def reset(self) -> None:
+        self._history: list[torch.Tensor] = []
+        self._queue: list[torch.Tensor] = []
+
+    @torch.inference_mode()
+    def act(self, z_t: torch.Tensor, s_t, goal: torch.Tensor | None, generator: torch.Generator | None = None) -> PlanResult:
+        F_ = self.policy.cfg.obs_frames
+        self._history = self._history[1:] + [z_t] if self._history else [z_t] * F_   # padded by the first frame
+        if not self._queue:
+            s = torch.as_tensor(s_t, dtype=torch.float32).reshape(1, ACTION_DIM)
+            memory = self.policy.condition(torch.stack(self._history)[None], s,
+                                           goal[None] if self.policy.cfg.goal else None)
+            chunk = self.policy.sample(memory, generator)[0]
+            self._queue = list(chunk[: self.policy.cfg.execute])
+        a = self._queue.pop(0)
+        return PlanResult(a[None], [], float("nan"), torch.zeros(1, ACTION_DIM))

@@ -1,0 +1,167 @@
+"""`djepa train dp` / `djepa train demo-dp`: the action-policy baselines (issue 19).
+
+DP (Diffusion Policy) learns the target arm's actions from its own demos: the target episodes of
+the pairs of `split.stage2_tasks` (stage II's action-supervised data, the paper's), the pairs whose
+target episode is in the target store's validation split held out (the same scenes as stages 0-2,
+so `djepa eval imitate` runs it on scenes it never saw). Demo-DP is the same head conditioned in
+addition on the frozen Dreamer Predictor's latent goal of each frame (a stage-1 or stage-2 run,
+`--stage1`), on the same data. Both condition on the frozen encoder's latents (DP: of `--encoder`, a
+stage-0 run; Demo-DP: of the predictor's run, the space its goals live in): every frame is encoded
+once. The run directory ends with `policy.{safetensors,json}`, `encoder.*` and, for Demo-DP,
+`dreamer.*` (the goals it was trained on): everything `eval imitate -m dp / demo-dp` loads.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from demojepa.config import DemoJepaConfig
+from demojepa.data import DataError, PolicyWindows
+from demojepa.encoder_io import load_encoder
+from demojepa.latents import PairLatents, pair_latents
+from demojepa.policy import DiffusionPolicy
+from demojepa.runs import DREAMER, copy_models, load_dreamer, save_encoder, save_policy
+from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
+
+
+def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[PolicyWindows, PolicyWindows | None]:
+    """Training (perturbed) and validation samples of the pairs of `split.stage2_tasks`."""
+    if latents.actions is None:
+        raise DataError("the pairs' target store has no actions; an action policy learns the target arm's actions")
+    tasks = cfg.split.stage2_tasks
+
+    def select(ids):
+        return [latents.pairs[i] for i in ids if not tasks or latents.tasks[i] in tasks]
+
+    train, val = select(latents.train), select(latents.val)
+    if not train:
+        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
+                        f"split.stage2_tasks {list(tasks)}")
+    p = cfg.policy
+
+    def windows(rows, r):
+        return PolicyWindows(latents.h_t, latents.h_s, rows, latents.states, latents.actions, p.horizon,
+                             p.obs_frames, n, r)
+
+    return windows(train, cfg.stage1.r), (windows(val, 0) if val else None)
+
+
+class PolicyWithEMA(nn.Module):
+    """The policy being trained and its exponential moving average (what is validated and saved, as
+    diffusion_policy evaluates its EMA model); both are checkpointed, so a resumed run continues it.
+    Decay min(`decay`, (1 + n) / (10 + n)) after n updates (warm-up of the average)."""
+
+    def __init__(self, policy: DiffusionPolicy, decay: float):
+        super().__init__()
+        self.policy, self.decay = policy, decay
+        self.ema = copy.deepcopy(policy).requires_grad_(False)
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+
+    @torch.no_grad()
+    def update(self) -> None:
+        self.updates += 1
+        n = int(self.updates)
+        d = min(self.decay, (1 + n) / (10 + n))
+        for e, p in zip(self.ema.parameters(), self.policy.parameters()):
+            e.lerp_(p, 1 - d)
+        for e, b in zip(self.ema.buffers(), self.policy.buffers()):
+            e.copy_(b)
+
+    @property
+    def final(self) -> DiffusionPolicy:
+        return self.ema if self.decay > 0 else self.policy
+
+
+class PolicyObjective:
+    """The DDPM loss of the policy's chunks; validation (on the EMA policy) adds the sampled first
+    action's error to the recorded one (`action_mm`: translation, mm; `gripper`: |dgripper|), the
+    figure a policy that learns must bring down."""
+
+    def __init__(self, policy: DiffusionPolicy, predictor=None):
+        self.module, self.predictor = PolicyWithEMA(policy, policy.cfg.ema_decay), predictor
+
+    def trainable(self):
+        return list(self.module.policy.parameters())
+
+    def after_step(self, frac: float) -> None:
+        if self.module.decay > 0:
+            self.module.update()
+
+    def _memory(self, policy: DiffusionPolicy, batch):
+        goal = None
+        if policy.cfg.goal:
+            with torch.no_grad():
+                goal = self.predictor(batch["z_t"], batch["z_s"], batch["z_sn"])
+        return policy.condition(batch["z_hist"], batch["state"], goal)
+
+    def loss(self, batch, g):
+        policy = self.module.policy
+        return policy.loss(batch["actions"], self._memory(policy, batch), g), {}
+
+    def validate(self, batch, g):
+        policy = self.module.final
+        memory = self._memory(policy, batch)
+        loss = policy.loss(batch["actions"], memory, g)
+        a = policy.sample(memory, g)[:, 0]
+        rec = batch["actions"][:, 0]
+        return {"loss": float(loss), "action_mm": float(1e3 * (a[:, :3] - rec[:, :3]).norm(dim=-1).mean()),
+                "gripper": float((a[:, 6] - rec[:, 6]).abs().mean())}
+
+
+def train_policy(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, *, encoder_spec: str | Path | None = None,
+                 stage1: str | Path | None = None, max_steps: int | None = None, device: torch.device | None = None,
+                 progress: Callable[[dict], None] | None = None,
+                 encode_progress: Callable[[int, int], None] | None = None) -> FitResult:
+    """DP when `encoder_spec` is given (and `cfg.policy.goal` is off); Demo-DP when `stage1` is (the
+    predictor's run gives the encoder too; `cfg.policy.goal` is set here)."""
+    if (encoder_spec is None) == (stage1 is None):
+        raise ValueError("give the encoder run (DP) or the Dreamer Predictor's run (Demo-DP), not both")
+    device = device or default_device()
+    seed_everything(cfg.run.seed)
+    predictor, p_meta, n = None, None, cfg.stage1.n
+    if stage1 is not None:
+        cfg = cfg.model_copy(update={"policy": cfg.policy.model_copy(update={"goal": True})})
+        encoder, predictor, p_meta = load_dreamer(stage1, device)
+        n = int(p_meta["stage1"]["n"])
+        enc_info = {"store": "", "step": 0, "source": f"the encoder of {stage1}"}
+    else:
+        if cfg.policy.goal:
+            raise ValueError("policy.goal is Demo-DP's: train it with `djepa train demo-dp --stage1 RUN`")
+        encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
+    encoder.to(device)
+    latents = pair_latents(pairs_path, encoder, cfg, device, encode_progress)
+    ds, vds = policy_windows(latents, cfg, n)
+    policy = DiffusionPolicy(cfg.policy, encoder.cfg)
+    rows = torch.cat([latents.actions[t0:t0 + len(fm)] for t0, _, fm in ds.pairs])
+    states = torch.cat([latents.states[t0:t0 + len(fm)] for t0, _, fm in ds.pairs])
+    policy.fit_normalisation(rows, states)
+    method = "demo-dp" if predictor is not None else "dp"
+    config = {"stage": method, "pairs": str(pairs_path), "encoder": str(encoder_spec or stage1), **cfg.to_dict()}
+    objective = PolicyObjective(policy, predictor)
+    result = fit(objective, ds, cfg.policy.optim, cfg.run, run_dir, config,
+                 val_dataset=vds, device=device, max_steps=max_steps, progress=progress)
+    if result.steps >= result.total_steps and is_main_process():
+        run_dir = Path(run_dir)
+        if predictor is not None:
+            copy_models(run_dir, (stage1, DREAMER), (stage1, "encoder"))
+        else:
+            save_encoder(run_dir, encoder, cfg, enc_info)
+        import pipelines.pairs as pp
+
+        pairs = pp.open_pairs(pairs_path)
+        t_eps = [int(e) for e in pairs.store.meta_table()["target_episode"]]
+        train_eps = sorted({t_eps[i] for i in latents.train if not cfg.split.stage2_tasks
+                            or latents.tasks[i] in cfg.split.stage2_tasks})
+        save_policy(run_dir, objective.module.final,
+                    {"method": method, "policy": cfg.policy.model_dump(mode="json"),
+                     "encoder": encoder.cfg.model_dump(mode="json"), "config": cfg.to_dict(),
+                     "pairs": str(pairs_path), "target_store": str(pairs.target.path),
+                     "robot": pairs.target.attrs.get("robot"), "train_target_episodes": train_eps,
+                     "stage1": {"n": n}, "stage1_run": str(stage1) if stage1 else None, "step": result.steps,
+                     "image_size": encoder.cfg.img_size})
+    return result

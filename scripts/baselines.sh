@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The paper's action-policy baselines (issue 19) on the closed-loop recipe's data and scenes, resumable
+# (rerun after a kill: every step skips what it finished). Run after `bash scripts/closed_loop.sh OUT`
+# (it reads OUT/pairs.zarr, the stage-0 run OUT/s0, the stage-1 run OUT/s1, the stage-2 run OUT/s2):
+#
+#   bash scripts/baselines.sh [OUT]          tiny preset, 2-core CPU (default OUT: runs/cl)
+#   bash scripts/baselines.sh OUT --base     the GPU twin: the `base` preset
+#
+# DP: Diffusion Policy on the Panda's demos of the stage-II tasks (reach, push_button), through the
+# stage-0 run's frozen encoder. Demo-DP: the same head conditioned on the stage-1 Dreamer Predictor's
+# goal. Both are evaluated on the held-out scenes of every task, with the step limits and success
+# checks Demo-JEPA gets (`djepa eval imitate`, the stage-2 run as world model: its encoder and split).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+R="${1:-runs/cl}"
+PRESET=tiny
+[ "${2:-}" = "--base" ] && PRESET=base
+B=.venv/bin/djepa
+W="${WORKERS:-2}"
+C=(--config "$PRESET" --set data.val_fraction=0.25)
+SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")
+save() { local out="$1"; shift; "$@" > "$out.part" && mv "$out.part" "$out"; }
+
+save "$R/dp.json" $B train dp --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/dp" "${C[@]}" "${SPLIT[@]}" \
+    --set run.ckpt_every=250 --json
+save "$R/demo_dp.json" $B train demo-dp --pairs "$R/pairs.zarr" --stage1 "$R/s1" --out "$R/demo_dp" "${C[@]}" "${SPLIT[@]}" \
+    --set run.ckpt_every=250 --json
+save "$R/baselines.json" $B eval imitate --world-model "$R/s2" --pairs "$R/pairs.zarr" -o "$R/baselines" "${C[@]}" "${SPLIT[@]}" \
+    --set imitate.hold_last=true --dp "$R/dp" --demo-dp "$R/demo_dp" -m dp -m demo-dp -n 10 -w "$W" --json
+cat "$R/baselines/results.md"
