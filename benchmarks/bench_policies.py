@@ -6,8 +6,8 @@ On synthetic latents of the config's encoder (tokens per frame and width as a re
 cost does not depend on the values), freshly initialised models:
 - training samples/s, one optimiser step at a time at each stage's own batch size: Demo-JEPA's
   stage 0 (world model on cached latents), stage 1 (Dreamer Predictor), stage 2 (co-training),
-  and the baselines DP and Demo-DP (the frozen predictor's goal computed in the step, as training
-  does);
+  and the baselines DP and Demo-DP (on goals the frozen predictor computed once, as training does),
+  DP through its own CNN on pixels (`policy.vision: pixels`);
 - seconds per executed action in closed loop, not counting the simulator or the encoder (the same
   for every method): Demo-JEPA = one Dreamer goal + one CEM plan (`plan` section); DP = one
   chunk of `policy.inference_steps` DDIM steps per `policy.execute` actions; Demo-DP = the same plus
@@ -103,10 +103,14 @@ def main() -> None:
     rates["stage2"] = train_rate(Stage2Objective(wm, predictor, cfg),
                                  {**pair(B2), "h": lat(B2, n + 1), "state": torch.rand(B2, n + 1, 7),
                                   "action": 0.01 * torch.randn(B2, n + 1, 7)}, cfg.stage2.optim, args.steps)
-    pol = lambda B: {**pair(B), "z_hist": lat(B, pcfg.obs_frames), "state": torch.rand(B, 7),  # noqa: E731
+    pol = lambda B: {**pair(B), "obs_hist": lat(B, pcfg.obs_frames), "state": torch.rand(B, 7),  # noqa: E731
                      "actions": 0.01 * torch.randn(B, pcfg.horizon, 7)}
     rates["dp"] = train_rate(PolicyObjective(dp), pol(Bp), pcfg.optim, args.steps)
-    rates["demo_dp"] = train_rate(PolicyObjective(demo, predictor), pol(Bp), pcfg.optim, args.steps)
+    px = DiffusionPolicy(pcfg.model_copy(update={"vision": "pixels"}), enc)
+    frames = torch.randint(0, 256, (Bp, pcfg.obs_frames, enc.img_size, enc.img_size, 3), dtype=torch.uint8)
+    rates["dp_pixels"] = train_rate(PolicyObjective(px), {**pol(Bp), "obs_hist": frames}, pcfg.optim, args.steps)
+    # Demo-DP trains on goals precomputed once by the frozen predictor (`PolicyWindows.precompute_goals`)
+    rates["demo_dp"] = train_rate(PolicyObjective(demo, predictor), {**pol(Bp), "goal": lat(Bp)}, pcfg.optim, args.steps)
     out["train_samples_per_s"] = rates
     out["train_batch"] = {"stage0": B0, "stage1": B1, "stage2": B2, "dp": Bp, "demo_dp": Bp}
 

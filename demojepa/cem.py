@@ -93,8 +93,8 @@ class CEMPlanner:
         return self.cfg.distance
 
     def act(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,
-            generator: torch.Generator | None = None) -> PlanResult:
-        """The closed loop's actor interface (`demojepa.imitate`): `plan`."""
+            generator: torch.Generator | None = None, rgb=None) -> PlanResult:
+        """The closed loop's actor interface (`demojepa.imitate`): `plan` (the frame `rgb` is not used)."""
         return self.plan(z_t, s_t, goal, generator)
 
     def initial_mean(self) -> torch.Tensor:

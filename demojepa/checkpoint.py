@@ -124,7 +124,7 @@ def save_model(path_stem: str | Path, tensors: dict[str, torch.Tensor], meta: di
     return stem.with_suffix(".safetensors")
 
 
-_TRAINED_BY = {"encoder": "encoder", "world_model": "stage0", "dreamer": "stage1", "policy": "dp"}  # kind -> `djepa train` command
+_TRAINED_BY = {"encoder": "encoder", "world_model": "stage0", "dreamer": "stage1", "policy": "dp` or `djepa train demo-dp"}  # kind -> `djepa train` command
 
 
 def resolve_model(path: str | Path, kind: str) -> Path:

@@ -298,6 +298,11 @@ class PolicyConfig(_Strict):
     horizon: int = 8                # actions predicted per chunk (paper: 1)
     execute: int = 4                # actions run per chunk before predicting again
     obs_frames: int = 2             # frames of history conditioned on
+    # what the policy sees each frame through: "latents" = the frozen encoder's patch latents (the
+    # paper's DP head); "pixels" = its own CNN trained end to end on the RGB frames (diffusion_policy's
+    # way), with random shifts of up to `shift` px as augmentation
+    vision: Literal["latents", "pixels"] = "latents"
+    shift: int = 4
     diffusion_steps: int = 100      # paper: 100
     inference_steps: int = 10       # DDIM steps at inference
     beta_schedule: Literal["squaredcos_cap_v2", "linear"] = "squaredcos_cap_v2"   # paper: squaredcos_cap_v2

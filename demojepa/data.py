@@ -241,16 +241,19 @@ class PolicyWindows(Dataset):
     """Action-policy samples (DP, Demo-DP) from paired episodes, on precomputed latents.
 
     Sample (pair, k) for every target frame k of the pair: the target latents of frames
-    k-F+1..k (`z_hist` (F, N, D), the first frame repeated before the episode's start), the state
+    k-F+1..k (`obs_hist` (F, N, D), the first frame repeated before the episode's start; with target
+    `frames` (rows as `h_t`'s) those frames instead, (F, H, W, 3) uint8), the state
     `s_k` and the recorded action chunk a_k..a_{k+H-1} (H, 7; zero past the episode's end, which is
-    "stay": an action is the state delta to the next frame). For Demo-DP's goal also z^t_k and the
-    source latents of `PairWindows` (temporal perturbation r; the future source frame clamped to the
-    episode's last)."""
+    "stay": an action is the state delta to the next frame). With `with_goal` (Demo-DP) also z^t_k
+    and the source latents of `PairWindows` (temporal perturbation r; the future source frame clamped
+    to the episode's last), or, once `precompute_goals` ran, the predictor's goal itself."""
 
     def __init__(self, h_t: torch.Tensor, h_s: torch.Tensor, pairs: list[tuple[int, int, np.ndarray]],
-                 states: torch.Tensor, actions: torch.Tensor, horizon: int, obs_frames: int, n: int, r: int = 0):
+                 states: torch.Tensor, actions: torch.Tensor, horizon: int, obs_frames: int, n: int, r: int = 0,
+                 with_goal: bool = True, frames: torch.Tensor | None = None):
         self.h_t, self.h_s, self.pairs, self.states, self.actions = h_t, h_s, pairs, states, actions
-        self.horizon, self.obs_frames, self.n, self.r = horizon, obs_frames, n, r
+        self.frames, self.goals = frames, None
+        self.horizon, self.obs_frames, self.n, self.r, self.with_goal = horizon, obs_frames, n, r, with_goal
         self.index = np.array([(p, k) for p, (_, _, fm) in enumerate(pairs) for k in range(len(fm))],
                               dtype=np.int64).reshape(-1, 2)
 
@@ -266,7 +269,34 @@ class PolicyWindows(Dataset):
         chunk = torch.zeros(self.horizon, self.actions.shape[1])
         m = min(self.horizon, L - k)
         chunk[:m] = self.actions[t0 + k:t0 + k + m]
-        delta = int(np.random.default_rng(seed).integers(-self.r, self.r + 1)) if self.r and seed is not None else 0
+        obs = self.frames if self.frames is not None else self.h_t
+        out = {"obs_hist": obs[hist], "state": self.states[t0 + k], "actions": chunk}
+        if self.with_goal:
+            delta = int(np.random.default_rng(seed).integers(-self.r, self.r + 1)) if self.r and seed is not None else 0
+            if self.goals is not None:
+                out["goal"] = self.goals[i, delta + self.r]
+            else:
+                out.update(self.goal_inputs(i, delta))
+        return out
+
+    def goal_inputs(self, i: int, delta: int) -> dict:
+        """The Dreamer Predictor's inputs for sample i under perturbation delta."""
+        p, k = (int(x) for x in self.index[i])
+        t0, s0, fm = self.pairs[p]
+        L = len(fm)
         si, sj = int(fm[min(max(k + delta, 0), L - 1)]), int(fm[min(k + self.n, L - 1)])
-        return {"z_hist": self.h_t[hist], "state": self.states[t0 + k], "actions": chunk,
-                "z_t": self.h_t[t0 + k], "z_s": self.h_s[s0 + si], "z_sn": self.h_s[s0 + sj]}
+        return {"z_t": self.h_t[t0 + k], "z_s": self.h_s[s0 + si], "z_sn": self.h_s[s0 + sj]}
+
+    @torch.no_grad()
+    def precompute_goals(self, predictor, batch: int = 256) -> None:
+        """The frozen predictor's goal of every sample under every perturbation -r..r, once
+        (`goals` (samples, 2r + 1, N, D)): a Demo-DP step then costs what a DP step does."""
+        out, dev = [], next(predictor.parameters()).device
+        for d in range(-self.r, self.r + 1):
+            goals = []
+            for s in range(0, len(self), batch):
+                rows = [self.goal_inputs(i, d) for i in range(s, min(s + batch, len(self)))]
+                x = {k: torch.stack([r[k] for r in rows]).to(dev) for k in ("z_t", "z_s", "z_sn")}
+                goals.append(predictor(x["z_t"], x["z_s"], x["z_sn"]).float().cpu())
+            out.append(torch.cat(goals))
+        self.goals = torch.stack(out, dim=1)

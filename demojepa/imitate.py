@@ -183,7 +183,7 @@ class RandomActor:
     def reset(self) -> None:
         pass
 
-    def act(self, z_t, s_t, goal, generator=None):
+    def act(self, z_t, s_t, goal, generator=None, rgb=None):
         return self.planner.random(generator)
 
 
@@ -203,26 +203,28 @@ class Prompt:
 @dataclass(frozen=True)
 class MethodSpec:
     """A registered method of `djepa eval imitate`: `build(models, prompt) -> GoalSource`; `actor(models,
-    cfg) -> actor` (`reset()`, `act(z_t, s_t, goal, generator) -> PlanResult`, `distance`), None for the
+    cfg) -> actor` (`reset()`, `act(z_t, s_t, goal, generator, rgb=frame) -> PlanResult`, `distance`), None for the
     CEM planner on the world model; `model` names the field of `demojepa.runs.Models` it needs (given
-    by the evaluation's flag of that name), if any."""
+    by the evaluation's flag of that name), if any; `goals`: whether its goal source gives goals (a
+    method without, `dp`, walks no demo: no epsilon, no goal index, no tracking of the goal's frame)."""
 
     name: str
     build: Callable
     model: str | None = None
     actor: Callable | None = None
+    goals: bool = True
 
 
 METHODS: dict[str, MethodSpec] = {}
 
 
-def register_method(name: str, model: str | None = None, actor: Callable | None = None):
+def register_method(name: str, model: str | None = None, actor: Callable | None = None, goals: bool = True):
     """Decorator: register `build(models, prompt) -> GoalSource` as method `name` of `djepa eval
     imitate`, acted on by `actor(models, cfg)` (default: the CEM planner)."""
     def deco(build):
         if name in METHODS:
             raise ValueError(f"method {name!r} is registered twice")
-        METHODS[name] = MethodSpec(name, build, model, actor)
+        METHODS[name] = MethodSpec(name, build, model, actor, goals)
         return build
 
     return deco
@@ -267,7 +269,7 @@ def _policy_actor(field: str):
     return build
 
 
-@register_method("dp", model="dp", actor=_policy_actor("dp"))
+@register_method("dp", model="dp", actor=_policy_actor("dp"), goals=False)
 def _dp(models, prompt: Prompt) -> GoalSource:
     return NoGoal()
 
@@ -339,14 +341,15 @@ def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarra
     return {"tcp_error_median_mm": float(np.median(errors)), "tcp_error_final_mm": final}
 
 
-def step_limit(source_length: int, delta: int, cfg: ImitateConfig) -> int:
+def step_limit(source_length: int, delta: int, cfg: ImitateConfig, walk: bool = True) -> int:
     """The rollout's step limit; an error when it cannot even walk through the demo once (every
-    step advances i at most by one, and i must go from 0 to N - 1 - Delta)."""
+    step advances i at most by one, and i must go from 0 to N - 1 - Delta), unless the method walks
+    no demo (`walk` False: a policy without goals)."""
     limit = cfg.max_steps or int(math.ceil(cfg.max_steps_factor * source_length))
     need = source_length - 1 - delta
     if need < 1:
         raise ImitationError(f"the source demo has {source_length} frames: nothing to imitate with Delta = {delta}")
-    if limit < need:
+    if walk and limit < need:
         raise ImitationError(f"step limit {limit} is unreachable: the demo needs at least {need} steps "
                              f"({source_length} frames, Delta = {delta}); raise imitate.max_steps(_factor)")
     return limit
@@ -385,7 +388,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
     The goal counts as reached on the actor's distance (`plan.distance`) below `epsilon` (default
     `cfg.epsilon`; the evaluation passes the per-demo value when `cfg.epsilon_scale` is set). Returns
     the rollout; a failure inside (IK, physics) is a failed rollout with its reason."""
-    limit = step_limit(source_length, delta, cfg)
+    limit = step_limit(source_length, delta, cfg, walk=not isinstance(goals, NoGoal))
     epsilon = cfg.epsilon if epsilon is None else epsilon
     gen = torch.Generator().manual_seed(seed)
     out = Rollout(False, "step_limit", source_length=source_length, delta=delta)
@@ -401,7 +404,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
         i, waited = 0, 0
         goal = goals.goal(i, z)
         for k in range(limit):
-            plan = actor.act(z, torch.as_tensor(s, dtype=torch.float32), goal, gen)
+            plan = actor.act(z, torch.as_tensor(s, dtype=torch.float32), goal, gen, rgb=rgb)
             action = plan.actions[0].double().numpy()
             arm.execute(action)
             rgb, s = arm.observe()

@@ -33,6 +33,7 @@ class PairLatents:
     val: list[int]
     states: torch.Tensor | None = None     # target rows' states / actions (stage 2), when the store has them
     actions: torch.Tensor | None = None
+    frames: torch.Tensor | None = None     # target rows' frames (uint8), when asked for (a pixels policy)
 
     def windows(self, ids: list[int], n: int, r: int, with_actions: bool = False) -> PairWindows:
         """Stage-1 (or, `with_actions`, stage-2) samples of the pairs `ids`."""
@@ -43,9 +44,10 @@ class PairLatents:
 
 
 def pair_latents(pairs_path: str, encoder: VisionTransformer, cfg: DemoJepaConfig, device,
-                 progress: Callable[[int, int], None] | None = None) -> PairLatents:
+                 progress: Callable[[int, int], None] | None = None, keep_frames: bool = False) -> PairLatents:
     """Latents of both sides of every pair; a pair is held out iff its target episode is in the
-    validation split of the target store (the same scenes as stage 0 holds out)."""
+    validation split of the target store (the same scenes as stage 0 holds out). `keep_frames`: the
+    target rows' frames too."""
     pairs = open_pairs(pairs_path)
     meta = pairs.store.meta_table()
     n_pairs = pairs.n_pairs
@@ -73,4 +75,5 @@ def pair_latents(pairs_path: str, encoder: VisionTransformer, cfg: DemoJepaConfi
     rows = [(int(t_src.offsets[i]), int(s_src.offsets[i]), np.asarray(maps[i])) for i in range(n_pairs)]
     states = torch.from_numpy(t_src.all_rows("state").astype(np.float32)) if has_actions else None
     actions = torch.from_numpy(t_src.all_rows("action").astype(np.float32)) if has_actions else None
-    return PairLatents(h_t, h_s, rows, [str(t) for t in meta["task"]], train, val, states, actions)
+    frames = torch.from_numpy(np.ascontiguousarray(t_src.all_rows(key))) if keep_frames else None
+    return PairLatents(h_t, h_s, rows, [str(t) for t in meta["task"]], train, val, states, actions, frames)

@@ -1,8 +1,10 @@
 """Action policies for the paper's baselines (issue 19): Diffusion Policy (DP) and Demo-DP.
 
 Both map what the target arm sees to its actions, with no world model and no planner: the frozen
-encoder's latents `z_{t-F+1..t}` (F = `obs_frames`, each (N, D), layer-normed as every stage's) and
-the arm's state `s_t` (7,) condition a diffusion model over a chunk `a_{t:t+H-1}` (H, 7) of the
+encoder's latents `z_{t-F+1..t}` (F = `obs_frames`, each (N, D), layer-normed as every stage's) --
+or, with `vision: pixels`, the RGB frames through a CNN of the policy's own, trained end to end as
+diffusion_policy trains its ResNet -- and the arm's state `s_t` (7,) condition a diffusion model
+over a chunk `a_{t:t+H-1}` (H, 7) of the
 V-JEPA 2-AC action deltas (m, rad, closing fraction; world frame). Demo-DP adds the Dreamer
 Predictor's latent goal `P(z^t, z^s_i, z^s_{i+Delta})` (N, D) from the source demo to the condition
 (paper, "Demo-DP"): the goal the planner steers toward becomes a conditioning signal instead.
@@ -57,6 +59,31 @@ def _time_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([x.sin(), x.cos()], dim=-1)
 
 
+class PixelEncoder(nn.Module):
+    """The policy's own vision for `vision: pixels`: uint8 frames (B, H, W, 3) -> tokens (B, g*g, dim)
+    on the encoder's patch grid g = H / patch (four stride-2 conv blocks, GroupNorm, Mish; an
+    adaptive pool to the grid), with a random shift of up to `shift` px per frame while training."""
+
+    def __init__(self, dim: int, grid: int, shift: int):
+        super().__init__()
+        chans = (32, 64, 128, dim)
+        layers, c_in = [], 3
+        for c in chans:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(8 if c % 8 == 0 else 1, c), nn.Mish()]
+            c_in = c
+        self.net, self.pool, self.shift = nn.Sequential(*layers), nn.AdaptiveAvgPool2d(grid), shift
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        x = rgb.permute(0, 3, 1, 2).float().div(255.0).sub(0.5).mul(2.0)
+        if self.training and self.shift > 0:          # DrQ-style random shift: pad by replication, crop back
+            B, _, H, W = x.shape
+            p = self.shift
+            x = nn.functional.pad(x, (p, p, p, p), mode="replicate")
+            dx, dy = torch.randint(0, 2 * p + 1, (2, B))
+            x = torch.stack([x[b, :, dy[b]:dy[b] + H, dx[b]:dx[b] + W] for b in range(B)])
+        return self.pool(self.net(x)).flatten(2).transpose(1, 2)
+
+
 def _layer(dim: int, heads: int, dropout: float, decoder: bool) -> nn.Module:
     cls = nn.TransformerDecoderLayer if decoder else nn.TransformerEncoderLayer
     return cls(dim, heads, dim_feedforward=4 * dim, dropout=dropout, activation="gelu", batch_first=True,
@@ -70,7 +97,10 @@ class DiffusionPolicy(nn.Module):
         super().__init__()
         self.cfg, self.enc = cfg, enc
         d, n = cfg.dim, tokens_per_frame(enc)
-        self.obs_in = nn.Linear(enc.embed_dim, d)
+        if cfg.vision == "pixels":
+            self.obs_in = PixelEncoder(d, enc.img_size // enc.patch_size, cfg.shift)
+        else:
+            self.obs_in = nn.Linear(enc.embed_dim, d)
         self.obs_pos = nn.Parameter(torch.zeros(cfg.obs_frames * n, d))
         self.state_in = nn.Linear(ACTION_DIM, d)
         if cfg.goal:
@@ -119,14 +149,24 @@ class DiffusionPolicy(nn.Module):
         return self._sched
 
     # ------------------------------------------------------------------ the network
-    def condition(self, z_hist: torch.Tensor, state: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
-        """Condition tokens (B, M, dim) from latents (B, F, N, D), states (B, 7) and, for Demo-DP,
-        goals (B, N, D)."""
-        B, Fr, N, _ = z_hist.shape
-        if Fr != self.cfg.obs_frames or N != tokens_per_frame(self.enc):
-            raise ValueError(f"the policy conditions on {self.cfg.obs_frames} frames of "
-                             f"{tokens_per_frame(self.enc)} tokens, got {Fr} of {N}")
-        parts = [self.obs_in(z_hist.reshape(B, Fr * N, -1)) + self.obs_pos,
+    def condition(self, obs_hist: torch.Tensor, state: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        """Condition tokens (B, M, dim) from the last F observations -- latents (B, F, N, D), or with
+        `vision: pixels` uint8 frames (B, F, H, W, 3) -- states (B, 7) and, for Demo-DP, goals (B, N, D)."""
+        B, Fr = obs_hist.shape[:2]
+        if Fr != self.cfg.obs_frames:
+            raise ValueError(f"the policy conditions on {self.cfg.obs_frames} frames, got {Fr}")
+        if self.cfg.vision == "pixels":
+            H, W = obs_hist.shape[2:4]
+            if (H, W) != (self.enc.img_size, self.enc.img_size) or obs_hist.shape[-1] != 3:
+                raise ValueError(f"the policy sees {self.enc.img_size}x{self.enc.img_size} RGB frames, got "
+                                 f"{tuple(obs_hist.shape[2:])}")
+            tokens = self.obs_in(obs_hist.reshape(B * Fr, H, W, 3)).reshape(B, -1, self.cfg.dim)
+        else:
+            if obs_hist.shape[2] != tokens_per_frame(self.enc):
+                raise ValueError(f"the policy conditions on {tokens_per_frame(self.enc)} tokens per frame, "
+                                 f"got {obs_hist.shape[2]}")
+            tokens = self.obs_in(obs_hist.reshape(B, Fr * obs_hist.shape[2], -1))
+        parts = [tokens + self.obs_pos,
                  self.state_in((state - self.state_mean) / self.state_std)[:, None]]
         if self.cfg.goal:
             if goal is None:
@@ -166,8 +206,9 @@ class DiffusionPolicy(nn.Module):
 
 
 class PolicyActor:
-    """The closed loop's actor for a `DiffusionPolicy`: keeps the last `obs_frames` latents, predicts a
-    chunk when the previous one's first `execute` actions are spent, returns one action per call.
+    """The closed loop's actor for a `DiffusionPolicy`: keeps the last `obs_frames` observations
+    (latents, or frames with `vision: pixels`), predicts a chunk when the previous one's first
+    `execute` actions are spent, returns one action per call.
     `distance` is the latent distance of the loop's goal test (Demo-DP's goal index advances as the
     planner's does)."""
 
@@ -180,13 +221,20 @@ class PolicyActor:
         self._queue: list[torch.Tensor] = []
 
     @torch.inference_mode()
-    def act(self, z_t: torch.Tensor, s_t, goal: torch.Tensor | None, generator: torch.Generator | None = None) -> PlanResult:
+    def act(self, z_t: torch.Tensor, s_t, goal: torch.Tensor | None, generator: torch.Generator | None = None,
+            rgb=None) -> PlanResult:
         F_ = self.policy.cfg.obs_frames
-        self._history = self._history[1:] + [z_t] if self._history else [z_t] * F_   # padded by the first frame
+        if self.policy.cfg.vision == "pixels":
+            if rgb is None:
+                raise ValueError("a pixels policy needs the frame (rgb)")
+            obs = torch.as_tensor(rgb)
+        else:
+            obs = z_t
+        self._history = self._history[1:] + [obs] if self._history else [obs] * F_   # padded by the first frame
         if not self._queue:
             s = torch.as_tensor(s_t, dtype=torch.float32).reshape(1, ACTION_DIM)
-            memory = self.policy.condition(torch.stack(self._history)[None], s,
-                                           goal[None] if self.policy.cfg.goal else None)
+            goal = goal[None] if self.policy.cfg.goal and goal is not None else None
+            memory = self.policy.condition(torch.stack(self._history)[None], s, goal)
             chunk = self.policy.sample(memory, generator)[0]
             self._queue = list(chunk[: self.policy.cfg.execute])
         a = self._queue.pop(0)

@@ -95,7 +95,8 @@ def load_policy(path: str | Path, device: torch.device | None = None):
     from demojepa.config import PolicyConfig
     from demojepa.policy import DiffusionPolicy
 
-    return load_with_encoder(path, POLICY, lambda meta, enc: DiffusionPolicy(PolicyConfig(**meta["policy"]), enc),
+    return load_with_encoder(path, POLICY,
+                             lambda meta, enc: DiffusionPolicy(PolicyConfig.from_dict(meta["policy"], "policy.json"), enc),
                              device)
 
 
@@ -159,6 +160,9 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
             if not same_weights(encoder, enc_p):
                 raise CheckpointError(f"the {POLICY_METHODS[name]} run {path} was trained on another encoder than "
                                       f"the world model {world_model} (its latents are the policy's input)")
+            if meta.get("robot") != wm_meta.get("robot"):
+                raise CheckpointError(f"the {POLICY_METHODS[name]} run {path} drives a {meta.get('robot')}; the world "
+                                      f"model {world_model} a {wm_meta.get('robot')}")
             loaded = LoadedPolicy(policy, meta)
             if meta.get("method") == "demo-dp":
                 _, loaded.predictor, loaded.predictor_meta = load_dreamer(path, device)

@@ -28,7 +28,8 @@ def _cfg(**extra):
 
 @pytest.fixture(scope="module")
 def policy_runs(paired_runs, tmp_path_factory):
-    """(data dir, dp run, demo-dp run, stage-1 run) on the shared tiny paired store."""
+    """(data dir, runs dir with s1 / dp / demo_dp, the dp FitResult, the demo-dp FitResult) on the
+    shared tiny paired store."""
     from demojepa.train.stage1 import train_stage1
 
     d, cfg = paired_runs
@@ -41,8 +42,8 @@ def policy_runs(paired_runs, tmp_path_factory):
 
 def _windows_error(policy, ds, n=24):
     """Mean distance (mm) of the sampled first action to the recorded one on the first n samples."""
-    batch = {k: torch.stack([ds[i][k] for i in range(n)]) for k in ("z_hist", "state", "actions")}
-    a = policy.sample(policy.condition(batch["z_hist"], batch["state"]), torch.Generator().manual_seed(0))[:, 0]
+    batch = {k: torch.stack([ds[i][k] for i in range(n)]) for k in ("obs_hist", "state", "actions")}
+    a = policy.sample(policy.condition(batch["obs_hist"], batch["state"]), torch.Generator().manual_seed(0))[:, 0]
     return float(1e3 * (a[:, :3] - batch["actions"][:, 0, :3]).norm(dim=-1).mean())
 
 
@@ -51,7 +52,7 @@ def test_dp_learns_the_recorded_actions(policy_runs):
     assert result.steps == 240 and result.history[-1]["loss"] < result.history[0]["loss"]
     assert result.val["val_action_mm"] < result.val_initial["val_action_mm"]
     encoder, policy, meta = load_policy(out / "dp")
-    assert meta["method"] == "dp" and meta["train_target_episodes"] and not policy.cfg.goal
+    assert meta["method"] == "dp" and meta["train_scenes"] and not policy.cfg.goal
     # on its own training windows the trained policy's actions are closer to the recorded ones than
     # an untrained policy's with the same normalisation
     from demojepa.latents import pair_latents
@@ -88,15 +89,30 @@ def test_the_actor_runs_chunks_receding_horizon():
     enc = EncoderConfig(img_size=32, patch_size=16, embed_dim=12, depth=1, heads=2)
     policy = DiffusionPolicy(PolicyConfig(dim=16, heads=2, depth=1, cond_depth=0, horizon=4, execute=3,
                                           obs_frames=2, inference_steps=2), enc).eval()
-    calls = []
-    sample = policy.sample
-    policy.sample = lambda memory, g=None: calls.append(memory) or sample(memory, g)
+    chunks, seen = [], []
+    sample, condition = policy.sample, policy.condition
+
+    def spy_sample(memory, g=None):
+        chunks.append(sample(memory, g)[0])
+        return chunks[-1][None]
+
+    def spy_condition(z_hist, state, goal=None):
+        seen.append(z_hist[0].clone())
+        return condition(z_hist, state, goal)
+
+    policy.sample, policy.condition = spy_sample, spy_condition
     actor = PolicyActor(policy)
-    actions = [actor.act(torch.randn(4, 12), torch.zeros(7), None).actions for _ in range(7)]
-    assert len(calls) == 3 and all(a.shape == (1, 7) for a in actions)       # chunks at steps 0, 3, 6
+    zs = [torch.full((4, 12), float(k)) for k in range(7)]
+    actions = [actor.act(z, torch.zeros(7), None).actions[0] for z in zs]
+    assert len(chunks) == 3                                                  # chunks predicted at steps 0, 3, 6
+    executed = torch.stack(actions)
+    assert torch.equal(executed[:3], chunks[0][:3]) and torch.equal(executed[3:6], chunks[1][:3])
+    assert torch.equal(executed[6], chunks[2][0])                            # each chunk's first `execute`, in order
+    # the history: the first frame repeated at the start, then the last two frames, newest last
+    assert torch.equal(seen[0], torch.stack([zs[0], zs[0]])) and torch.equal(seen[1], torch.stack([zs[2], zs[3]]))
     actor.reset()
-    actor.act(torch.randn(4, 12), torch.zeros(7), None)
-    assert len(calls) == 4 and len(actor._history) == 2                     # padded history, new chunk
+    actor.act(zs[5], torch.zeros(7), None)
+    assert len(chunks) == 4 and torch.equal(seen[-1], torch.stack([zs[5], zs[5]]))   # reset: a new chunk, new history
 
 
 def test_dp_and_demo_dp_run_through_eval_imitate_on_a_held_out_scene(policy_runs, tmp_path):
@@ -105,19 +121,20 @@ def test_dp_and_demo_dp_run_through_eval_imitate_on_a_held_out_scene(policy_runs
     d, out, _, _ = policy_runs
     args = ["eval", "imitate", "--world-model", str(d / "s0"), "--pairs", str(d / "pairs.zarr"),
             "--dp", str(out / "dp"), "--demo-dp", str(out / "demo_dp"), "-o", str(tmp_path / "ev"),
-            "-t", "push_button", "-n", "1", "-m", "dp", "-m", "demo-dp", "--set", "imitate.max_steps=20", "--json"]
+            "-t", "push_button", "-n", "1", "-m", "dp", "-m", "demo-dp", "--set", "imitate.max_steps=40", "--json"]
     runner = CliRunner()
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     recs = [json.loads(x) for x in (tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()]
     assert sorted(r["method"] for r in recs) == ["demo-dp", "dp"]
     for r in recs:
-        assert r["reason"] in ("success", "step_limit"), r["reason"]
-        assert 1 <= r["steps"] <= 20 and len(r["log"]) == r["steps"]
-        assert all(s["energies"] == [] and len(s["action"]) == 7 for s in r["log"])
+        assert r["reason"] in ("success", "step_limit", "demo_end"), r["reason"]
+        assert 1 <= r["steps"] <= 40 and len(r["log"]) == r["steps"]
+        assert all(len(s["action"]) == 7 and len(s["state"]) == 7 for s in r["log"])
     dp = next(r for r in recs if r["method"] == "dp")
     demo = next(r for r in recs if r["method"] == "demo-dp")
     assert all(s["distance"] is None and s["i"] == 0 for s in dp["log"])     # no goal, no goal index
+    assert dp["reason"] != "demo_end" and not dp["follows_goals"] and dp["tcp_error_median_mm"] is None
     assert all(isinstance(s["distance"], float) for s in demo["log"])         # the predictor's goal, tested
     summary = json.loads(res.stdout[res.stdout.index("{"):])
     assert set(summary["per_task"]["push_button"]) >= {"dp", "demo-dp"}
@@ -155,10 +172,39 @@ def test_bad_input_is_refused_with_the_problem_named(policy_runs, tmp_path):
         train_policy(pairs, _cfg(**{"policy.goal": True}), tmp_path / "c", encoder_spec=d / "s0")
     with pytest.raises(CheckpointError, match="no dreamer model"):
         train_policy(pairs, _cfg(), tmp_path / "d", stage1=d / "s0")
+    with pytest.raises(ValueError, match="split differs from the stage-1 run"):
+        train_policy(pairs, _cfg(**{"split.stage2_tasks": ["push_button"]}), tmp_path / "e", stage1=out / "s1")
+    with pytest.raises(ValueError, match="exactly one"):
+        train_policy(pairs, _cfg(), tmp_path / "f")
     # a policy that trained on the evaluation's scenes (another split) is refused before any rollout
     train_policy(pairs, _cfg(**{"data.val_fraction": 0.0, "policy.optim.total": 2, "policy.optim.warmup": 0}),
                  tmp_path / "all", encoder_spec=d / "s0")
     with pytest.raises(ImitationError, match="trained on .* of the evaluation's scenes"):
         eval_imitation(str(d / "s0"), pairs, tmp_path / "ev", _cfg(), methods=["dp"], dp=str(tmp_path / "all"),
                        tasks=["push_button"], episodes=1)
+    # suites reported by another split than the policy's actions came from
+    with pytest.raises(ImitationError, match="trained on split"):
+        eval_imitation(str(d / "s0"), pairs, tmp_path / "ev", _cfg(**{"split.stage2_tasks": ["push_button"]}),
+                       methods=["dp"], dp=str(out / "dp"), tasks=["push_button"], episodes=1)
     assert not (tmp_path / "ev").exists()
+
+
+def test_a_pixels_policy_learns_from_frames_and_acts_on_the_live_frame(policy_runs, tmp_path):
+    from cli.app import app
+
+    d, _, _, _ = policy_runs
+    result = train_policy(str(d / "pairs.zarr"), _cfg(**{"policy.vision": "pixels", "policy.optim.total": 40}),
+                          tmp_path / "px", encoder_spec=d / "s0")
+    assert result.history[-1]["loss"] < result.history[0]["loss"]
+    _, policy, _ = load_policy(tmp_path / "px")
+    assert policy.cfg.vision == "pixels"
+    with pytest.raises(ValueError, match="sees 64x64 RGB frames"):
+        policy.condition(torch.zeros(1, 2, 32, 32, 3, dtype=torch.uint8), torch.zeros(1, 7))
+    with pytest.raises(ValueError, match="needs the frame"):
+        PolicyActor(policy).act(torch.zeros(16, 48), torch.zeros(7), None)
+    res = CliRunner().invoke(app, ["eval", "imitate", "--world-model", str(d / "s0"), "--pairs", str(d / "pairs.zarr"),
+                                   "--dp", str(tmp_path / "px"), "-m", "dp", "-o", str(tmp_path / "ev"), "-t",
+                                   "push_button", "-n", "1", "--set", "imitate.max_steps=12", "--json"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads((tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()[0])
+    assert rec["reason"] in ("success", "step_limit") and 1 <= rec["steps"] <= 12

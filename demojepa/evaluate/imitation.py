@@ -89,20 +89,30 @@ def check_methods(methods: list[str], **runs: str | None) -> None:
             raise ImitationError(f"unknown method {m!r}; methods: {', '.join(METHODS)}")
         flag = METHODS[m].model
         if flag and not runs.get(flag):
-            raise ImitationError(f"method {m!r} needs --{flag.replace('_', '-')} ({MODEL_FLAGS[flag]})")
+            raise ImitationError(f"method {m!r} needs --{flag.replace('_', '-')} "
+                                 f"({MODEL_FLAGS.get(flag, 'the run that flag names')})")
 
 
-def check_policy_scenes(models: Models, jobs: list[Job]) -> None:
-    """An action policy must not have trained on a scene it is evaluated on."""
+def check_policies(models: Models, jobs: list[Job], split: SplitConfig) -> None:
+    """An action policy must not have trained on a scene it is evaluated on (scenes by identity:
+    task, variation, seed), nor on another task split than the suites are reported by (its actions
+    would come from tasks the report calls bridging or zero-shot)."""
     for name in ("dp", "demo_dp"):
         loaded = getattr(models, name)
         if loaded is None:
             continue
-        seen = set(loaded.meta.get("train_target_episodes", [])) & {j.target_episode for j in jobs}
+        method = loaded.meta.get("method")
+        theirs = loaded.meta.get("config", {}).get("split")
+        if theirs is not None and theirs != split.model_dump(mode="json"):
+            raise ImitationError(f"the {method} policy was trained on split {theirs}, but the suites are reported by "
+                                 f"{split.model_dump(mode='json')}: set the same split.* (or train it again)")
+        trained = {tuple(s) for s in loaded.meta.get("train_scenes", [])}
+        seen = sorted({(j.task, j.variation, j.seed) for j in jobs} & trained)
         if seen:
-            raise ImitationError(f"the {loaded.meta.get('method')} policy trained on {len(seen)} of the evaluation's "
-                                 f"scenes (target episodes {sorted(seen)[:5]}...): train it with the world model's "
-                                 f"data.val_fraction and run.seed, so that both hold out the same scenes")
+            shown = ", ".join(f"{t} v{v} seed {s}" for t, v, s in seen[:3]) + (" ..." if len(seen) > 3 else "")
+            raise ImitationError(f"the {method} policy trained on {len(seen)} of the evaluation's scenes ({shown}): "
+                                 f"train it with the world model's data.val_fraction and run.seed, so that both "
+                                 f"hold out the same scenes")
 
 
 def default_predictor(world_model: str | Path, methods: list[str]) -> str | None:
@@ -200,7 +210,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     cfg = config_from_dict(ctx.config)
     models, pairs = st["models"], st["pairs"]
     delta, _ = predictor_delta_and_split(models, cfg)
-    encoder, wm = models.encoder, models.world_model
+    encoder = models.encoder
     pair = pairs.pair(job.pair)
     ss = pairs.source.episode_slice(job.source_episode)
     src = pairs.source.frames("rgb", ss.start, ss.stop)
@@ -214,6 +224,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
 
     spec = METHODS[job.method]
     goals = spec.build(models, Prompt(z_s, delta, pair["frame_map"], target_latents))
+    follows = spec.goals and job.method != "random"
     t_attrs = pairs.target.attrs
     arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]),
                     camera=CameraSpec.from_attrs(t_attrs["camera"]),
@@ -227,9 +238,11 @@ def run_job(item: tuple[Context, Job]) -> dict:
     eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance)
     rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg), len(src), delta, cfg.imitate,
                       seed=ctx.seed + job.pair, epsilon=eps)
-    record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion,
-              **tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta),
-              "log": [asdict(s) for s in rollout.log]}
+    track = tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta)
+    if not spec.goals:
+        track["tcp_error_median_mm"] = None     # no goal planned toward: only the end against the recording's
+    record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion, **track,
+              "follows_goals": follows, "log": [asdict(s) for s in rollout.log]}
     if job.video and rollout.frames:
         from pipelines.video import side_by_side, write_mp4
 
@@ -240,7 +253,9 @@ def run_job(item: tuple[Context, Job]) -> dict:
 
 
 def _failed(item: tuple[Context, Job], reason: str) -> dict:
-    return {**asdict(item[1]), "success": False, "reason": reason, "steps": 0, "log": []}
+    job = item[1]
+    return {**asdict(job), "success": False, "reason": reason, "steps": 0, "log": [],
+            "follows_goals": METHODS[job.method].goals and job.method != "random"}
 
 
 # ---------------------------------------------------------------------- the run
@@ -286,12 +301,13 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
     st = _worker_state(ctx)
     delta, split = predictor_delta_and_split(st["models"], cfg)
     jobs = held_out_jobs(st["pairs"], st["models"].wm_meta, split, suites, methods, episodes, tasks, videos)
-    check_policy_scenes(st["models"], jobs)
+    check_policies(st["models"], jobs, split)
     source = st["pairs"].source
+    walk = any(METHODS[m].goals for m in methods)    # some method walks the demo by epsilon
     for j in {j.pair: j for j in jobs}.values():  # the step limit must let every demo finish
         ss = source.episode_slice(j.source_episode)
-        step_limit(ss.stop - ss.start, delta, cfg.imitate)
-    if not cfg.imitate.epsilon_scale:   # refuse a fixed epsilon off the demos' scale (the first demo's) up front
+        step_limit(ss.stop - ss.start, delta, cfg.imitate, walk=walk)
+    if walk and not cfg.imitate.epsilon_scale:   # refuse a fixed epsilon off the demos' scale (the first demo's) up front
         import torch
 
         ss = source.episode_slice(jobs[0].source_episode)

@@ -56,8 +56,9 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
 
 
 def _follows_goals(r: dict) -> bool:
-    """`random` has no real goal; an action policy without one (`dp`) logs no goal distance."""
-    return r["method"] != "random" and r.get("distance_mean") is not None
+    """Whether the rollout's method walks the demo by goals (`random` and `dp` do not; records
+    written before the field existed: every method but `random`)."""
+    return bool(r.get("follows_goals", r["method"] != "random"))
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:

@@ -250,7 +250,8 @@ def _fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_di
         if val_dataset is None or not len(val_dataset) or not hasattr(objective, "validate"):
             return {}
         objective.module.eval()
-        loader = DataLoader(val_dataset, batch_size=optim.batch_size, shuffle=False, num_workers=0)
+        loader = DataLoader(val_dataset, batch_size=optim.batch_size, shuffle=False, num_workers=0,
+                            generator=torch.Generator().manual_seed(run.seed))
         sums: dict[str, float] = {}
         n = 0
         with torch.no_grad(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
@@ -271,7 +272,10 @@ def _fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_di
     objective.module.train()
     while step < stop:
         sampler.set_position(epoch, batch_pos)
+        # the loader's own generator: making an iterator would otherwise draw from torch's global RNG,
+        # which dropout also draws from, once per epoch in a straight run but also at a resume
         loader = DataLoader(dataset, batch_sampler=sampler, num_workers=workers,
+                            generator=torch.Generator().manual_seed(run.seed * 7919 + epoch),
                             pin_memory=device.type == "cuda", persistent_workers=False)
         for b in loader:
             lr = lr_at(step, optim, total, warmup)

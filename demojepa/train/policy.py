@@ -29,10 +29,27 @@ from demojepa.runs import DREAMER, copy_models, load_dreamer, save_encoder, save
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
 
 
+NO_ACTIONS = "the pairs' target store has no actions; an action policy learns the target arm's actions"
+
+
+def check_pairs(pairs_path: str, cfg: DemoJepaConfig) -> None:
+    """Refuse, before encoding anything, pairs that cannot train a policy: no target actions, or no
+    pair of `split.stage2_tasks`."""
+    from pipelines.pairs import open_pairs
+
+    pairs = open_pairs(pairs_path)
+    if "action" not in pairs.target.keys:
+        raise DataError(NO_ACTIONS)
+    tasks = sorted({str(t) for t in pairs.store.meta_table()["task"]})
+    if cfg.split.stage2_tasks and not set(tasks) & set(cfg.split.stage2_tasks):
+        raise DataError(f"no training pairs: none of the pairs' tasks ({tasks}) is in split.stage2_tasks "
+                        f"{list(cfg.split.stage2_tasks)}")
+
+
 def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[PolicyWindows, PolicyWindows | None]:
     """Training (perturbed) and validation samples of the pairs of `split.stage2_tasks`."""
     if latents.actions is None:
-        raise DataError("the pairs' target store has no actions; an action policy learns the target arm's actions")
+        raise DataError(NO_ACTIONS)
     tasks = cfg.split.stage2_tasks
 
     def select(ids):
@@ -45,8 +62,11 @@ def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[P
     p = cfg.policy
 
     def windows(rows, r):
+        if p.vision == "pixels" and latents.frames is None:
+            raise DataError("a pixels policy needs the target frames (pair_latents(..., keep_frames=True))")
         return PolicyWindows(latents.h_t, latents.h_s, rows, latents.states, latents.actions, p.horizon,
-                             p.obs_frames, n, r)
+                             p.obs_frames, n, r, with_goal=p.goal,
+                             frames=latents.frames if p.vision == "pixels" else None)
 
     return windows(train, cfg.stage1.r), (windows(val, 0) if val else None)
 
@@ -93,11 +113,11 @@ class PolicyObjective:
             self.module.update()
 
     def _memory(self, policy: DiffusionPolicy, batch):
-        goal = None
-        if policy.cfg.goal:
+        goal = batch.get("goal")            # precomputed (`PolicyWindows.precompute_goals`), else computed here
+        if policy.cfg.goal and goal is None:
             with torch.no_grad():
                 goal = self.predictor(batch["z_t"], batch["z_s"], batch["z_sn"])
-        return policy.condition(batch["z_hist"], batch["state"], goal)
+        return policy.condition(batch["obs_hist"], batch["state"], goal)
 
     def loss(self, batch, g):
         policy = self.module.policy
@@ -120,7 +140,7 @@ def train_policy(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, *, e
     """DP when `encoder_spec` is given (and `cfg.policy.goal` is off); Demo-DP when `stage1` is (the
     predictor's run gives the encoder too; `cfg.policy.goal` is set here)."""
     if (encoder_spec is None) == (stage1 is None):
-        raise ValueError("give the encoder run (DP) or the Dreamer Predictor's run (Demo-DP), not both")
+        raise ValueError("give exactly one of the encoder run (DP) and the Dreamer Predictor's run (Demo-DP)")
     device = device or default_device()
     seed_everything(cfg.run.seed)
     predictor, p_meta, n = None, None, cfg.stage1.n
@@ -128,20 +148,33 @@ def train_policy(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, *, e
         cfg = cfg.model_copy(update={"policy": cfg.policy.model_copy(update={"goal": True})})
         encoder, predictor, p_meta = load_dreamer(stage1, device)
         n = int(p_meta["stage1"]["n"])
+        theirs = p_meta.get("config", {}).get("split")
+        if theirs is not None and theirs != cfg.split.model_dump(mode="json"):
+            raise ValueError(f"the split differs from the stage-1 run's ({theirs}): Demo-DP must train on the "
+                             f"split its predictor was trained on, or the suites mean other things; set split.*")
         enc_info = {"store": "", "step": 0, "source": f"the encoder of {stage1}"}
     else:
         if cfg.policy.goal:
             raise ValueError("policy.goal is Demo-DP's: train it with `djepa train demo-dp --stage1 RUN`")
         encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
     encoder.to(device)
-    latents = pair_latents(pairs_path, encoder, cfg, device, encode_progress)
+    check_pairs(pairs_path, cfg)
+    latents = pair_latents(pairs_path, encoder, cfg, device, encode_progress,
+                           keep_frames=cfg.policy.vision == "pixels")
     ds, vds = policy_windows(latents, cfg, n)
+    if predictor is not None:
+        for windows in (ds, vds):
+            if windows is not None:
+                windows.precompute_goals(predictor)
     policy = DiffusionPolicy(cfg.policy, encoder.cfg)
     rows = torch.cat([latents.actions[t0:t0 + len(fm)] for t0, _, fm in ds.pairs])
     states = torch.cat([latents.states[t0:t0 + len(fm)] for t0, _, fm in ds.pairs])
     policy.fit_normalisation(rows, states)
     method = "demo-dp" if predictor is not None else "dp"
-    config = {"stage": method, "pairs": str(pairs_path), "encoder": str(encoder_spec or stage1), **cfg.to_dict()}
+    # the input runs under keys of their own (a config section named `encoder` must not hide them): a
+    # resume with another encoder or predictor is refused
+    config = {**cfg.to_dict(), "stage": method, "pairs": str(pairs_path), "encoder_run": str(encoder_spec or ""),
+              "stage1_run": str(stage1 or "")}
     objective = PolicyObjective(policy, predictor)
     result = fit(objective, ds, cfg.policy.optim, cfg.run, run_dir, config,
                  val_dataset=vds, device=device, max_steps=max_steps, progress=progress)
@@ -151,17 +184,18 @@ def train_policy(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, *, e
             copy_models(run_dir, (stage1, DREAMER), (stage1, "encoder"))
         else:
             save_encoder(run_dir, encoder, cfg, enc_info)
-        import pipelines.pairs as pp
+        from pipelines.pairs import open_pairs
 
-        pairs = pp.open_pairs(pairs_path)
-        t_eps = [int(e) for e in pairs.store.meta_table()["target_episode"]]
-        train_eps = sorted({t_eps[i] for i in latents.train if not cfg.split.stage2_tasks
-                            or latents.tasks[i] in cfg.split.stage2_tasks})
+        pairs = open_pairs(pairs_path)
+        meta = pairs.store.meta_table()
+        trained = [i for i in latents.train if not cfg.split.stage2_tasks or latents.tasks[i] in cfg.split.stage2_tasks]
+        # the scenes it trained on, by identity (task, variation, seed): any evaluation store can be checked
+        scenes = sorted({(str(meta["task"][i]), int(meta["variation"][i]), int(meta["seed"][i])) for i in trained})
         save_policy(run_dir, objective.module.final,
                     {"method": method, "policy": cfg.policy.model_dump(mode="json"),
                      "encoder": encoder.cfg.model_dump(mode="json"), "config": cfg.to_dict(),
                      "pairs": str(pairs_path), "target_store": str(pairs.target.path),
-                     "robot": pairs.target.attrs.get("robot"), "train_target_episodes": train_eps,
+                     "robot": pairs.target.attrs.get("robot"), "train_scenes": [list(s) for s in scenes],
                      "stage1": {"n": n}, "stage1_run": str(stage1) if stage1 else None, "step": result.steps,
                      "image_size": encoder.cfg.img_size})
     return result
