@@ -161,3 +161,24 @@ def eval_imitate_cmd(
         return emit_json(result)
     out.print((out_dir / "results.md").read_text())
     out.print(f"results, plot and videos in {out_dir}")
+
+
+@eval_app.command("merge")
+def eval_merge_cmd(
+    sources: list[str] = typer.Argument(..., help="Evaluation directories of `eval imitate`, each DIR or DIR:m1,m2 "
+                                        "(only those methods of it)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Where the merged results.{md,csv,json} and success.png go."),
+    as_json: bool = typer.Option(False, "--json", help="Print the JSON summary."),
+):
+    """One table of several evaluations of the same held-out scenes (e.g. Demo-JEPA's and the
+    baselines', each run in its own directory): per task and suite, each rate with its Wilson 95 %
+    interval. Refused when the methods ran on different scenes or suites."""
+    from demojepa.evaluate.imitation import merge_evaluations
+
+    try:
+        result = merge_evaluations(list(sources), out_dir)
+    except (ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    out.print((out_dir / "results.md").read_text())

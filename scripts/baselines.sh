@@ -28,4 +28,6 @@ save "$R/demo_dp.json" $B train demo-dp --pairs "$R/pairs.zarr" --stage1 "$R/s1"
     --set run.ckpt_every=250 --json
 save "$R/baselines.json" $B eval imitate --world-model "$R/s2" --pairs "$R/pairs.zarr" -o "$R/baselines" "${C[@]}" "${SPLIT[@]}" \
     --set imitate.hold_last=true --dp "$R/dp" --demo-dp "$R/demo_dp" -m dp -m demo-dp -n 10 -w "$W" --json
-cat "$R/baselines/results.md"
+# one table with Demo-JEPA's methods on the same scenes (the recipe's OUT/imitate)
+[ -d "$R/imitate" ] && $B eval merge "$R/imitate" "$R/baselines" -o "$R/table" > /dev/null
+cat "$R/table/results.md" 2>/dev/null || cat "$R/baselines/results.md"

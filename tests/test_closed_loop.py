@@ -213,3 +213,41 @@ def test_an_evaluation_written_before_a_plan_field_existed_still_resumes():
     assert _with_defaults(old) == _with_defaults(now)
     changed = {**now, "plan": {**now["plan"], "samples": 32}}
     assert _with_defaults(changed)["plan"] != _with_defaults(now)["plan"]
+
+
+def test_merge_puts_evaluations_of_the_same_scenes_in_one_table_and_refuses_other_scenes(tmp_path):
+    import json
+
+    from demojepa.evaluate.imitation import merge_evaluations
+    from demojepa.imitate import ImitationError
+
+    def evaluation(name, method, successes, pairs=(0, 1, 2), task="reach", suite="grounding"):
+        d = tmp_path / name
+        d.mkdir()
+        rows = [{"method": method, "pair": p, "task": task, "suite": suite, "success": s, "reason": "success" if s
+                 else "step_limit", "steps": 10, "seconds": 1.0, "tcp_error_median_mm": 20.0,
+                 "tcp_error_final_mm": 10.0, "final_index": 5, "source_length": 8, "delta": 2}
+                for p, s in zip(pairs, successes)]
+        (d / "rollouts.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + '{"torn')
+        return str(d)
+
+    a = evaluation("a", "oracle", [1, 1, 0])
+    b = evaluation("b", "dp", [0, 1, 0])
+    summary = merge_evaluations([a, b], tmp_path / "m")
+    row = summary["per_task"]["reach"]
+    assert (row["oracle"]["successes"], row["dp"]["successes"]) == (2, 1) and row["suite"] == "grounding"
+    table = (tmp_path / "m" / "results.md").read_text()
+    assert "| oracle | dp |" in table and "0.67 (2/3)" in table and (tmp_path / "m" / "success.png").exists()
+    # one method of a directory; then the refusals, each naming the problem
+    assert merge_evaluations([f"{a}:oracle"], tmp_path / "m2")["per_task"]["reach"].keys() >= {"oracle"}
+    with pytest.raises(ImitationError, match="no rollout of naive"):
+        merge_evaluations([f"{a}:naive"], tmp_path / "x")
+    with pytest.raises(ImitationError, match="in both"):
+        merge_evaluations([a, evaluation("c", "oracle", [1, 1, 1])], tmp_path / "x")
+    with pytest.raises(ImitationError, match="other scenes"):
+        merge_evaluations([a, evaluation("d", "naive", [0, 0, 0], pairs=(0, 1, 7))], tmp_path / "x")
+    with pytest.raises(ImitationError, match="reported as grounding and as bridging"):
+        merge_evaluations([a, evaluation("e", "naive", [0, 0, 0], suite="bridging")], tmp_path / "x")
+    with pytest.raises(ImitationError, match="no finished rollout"):
+        (tmp_path / "empty").mkdir()
+        merge_evaluations([a, str(tmp_path / "empty")], tmp_path / "x")

@@ -361,3 +361,64 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
                         "out": str(out)})
         write_reports(out, summary, methods)
     return summary
+
+
+class _RecordedSuites:
+    """The suites the rollouts were reported under (each record carries its task's suite)."""
+
+    def __init__(self, suites: dict[str, str]):
+        self.suites = suites
+
+    def suite(self, task: str) -> str:
+        return self.suites[task]
+
+
+def merge_evaluations(sources: list[str], out: str | Path) -> dict:
+    """One report of several evaluations of the same scenes (the methods of each `djepa eval
+    imitate` directory side by side: the shape of the paper's tables), written to `out/results.*`.
+    A source is `DIR` (every method in it) or `DIR:m1,m2` (only those). Refused, naming the
+    problem: a directory without rollouts, a method in two sources, a task reported under two
+    suites, or a task whose scenes differ between methods (rates on other scenes are no comparison)."""
+    records: dict[tuple[str, int], dict] = {}
+    where: dict[str, Path] = {}
+    methods: list[str] = []
+    for src in sources:
+        d, _, only = str(src).partition(":")
+        d, only = Path(d), [m for m in only.split(",") if m]
+        done = _read_done(d / "rollouts.jsonl")
+        if not done:
+            raise ImitationError(f"{d} holds no finished rollout (rollouts.jsonl of `djepa eval imitate`)")
+        missing = sorted(set(only) - {r["method"] for r in done.values()})
+        if missing:
+            raise ImitationError(f"{d} has no rollout of {', '.join(missing)}")
+        for r in done.values():
+            m = r["method"]
+            if only and m not in only:
+                continue
+            if m in where and where[m] != d:
+                raise ImitationError(f"method {m!r} is in both {where[m]} and {d}; merge one evaluation of each method")
+            where[m] = d
+            if m not in methods:
+                methods.append(m)
+            records[(m, int(r["pair"]))] = r
+    suites: dict[str, str] = {}
+    scenes: dict[tuple[str, str], set[int]] = defaultdict(set)
+    for (m, p), r in records.items():
+        if suites.setdefault(r["task"], r["suite"]) != r["suite"]:
+            raise ImitationError(f"task {r['task']!r} is reported as {suites[r['task']]} and as {r['suite']} "
+                                 f"(evaluations under other task splits)")
+        scenes[(r["task"], m)].add(p)
+    for task in suites:
+        sets = {m: scenes[(task, m)] for m in methods if (task, m) in scenes}
+        first = next(iter(sets.values()))
+        for m, s in sets.items():
+            if s != first:
+                raise ImitationError(f"task {task!r}: {m} ran on other scenes than {next(iter(sets))} "
+                                     f"(pairs {sorted(s ^ first)[:5]} differ); evaluate both with the same -n, seed "
+                                     f"and world-model split")
+    summary = summarise(list(records.values()), methods, _RecordedSuites(suites))
+    summary["merged"] = {m: str(where[m]) for m in methods}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_reports(out, summary, methods)
+    return summary

@@ -136,9 +136,11 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
 
 
 def _mm(r: dict | None) -> str:
-    if not r or r.get("tcp_error_median_mm") is None:
+    """"step / final" mm; a method without goals (`dp`) has no goal frame per step: "- / final"."""
+    if not r or r.get("tcp_error_final_mm") is None:
         return "-"
-    return f"{r['tcp_error_median_mm']:.0f} / {r['tcp_error_final_mm']:.0f}"
+    step = r.get("tcp_error_median_mm")
+    return f"{'-' if step is None else f'{step:.0f}'} / {r['tcp_error_final_mm']:.0f}"
 
 
 def write_reports(out: Path, summary: dict, methods: list[str]) -> None:
