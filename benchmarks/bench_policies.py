@@ -19,10 +19,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import torch
+from bench_cem import median_time   # the benchmarks' one timer (benchmarks/ is the script's directory)
 
 from demojepa.cem import CEMPlanner
 from demojepa.config import load_config
@@ -34,16 +33,6 @@ from demojepa.train.stage0 import Stage0Objective
 from demojepa.train.stage1 import Stage1Objective
 from demojepa.train.stage2 import Stage2Objective
 from demojepa.world_model import WorldModel
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def train_rate(objective, batch: dict, optim, steps: int) -> float:

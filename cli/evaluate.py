@@ -43,6 +43,36 @@ def eval_predictor_cmd(
     out.print(table)
 
 
+@eval_app.command("policy")
+def eval_policy_cmd(
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="A `djepa train dp` or `demo-dp` run directory."),
+    pairs: Path = typer.Option(..., "--pairs", help="The pairs store it trained on (its held-out scenes are used)."),
+    samples: int = typer.Option(256, min=1, help="Frames sampled from each of the held-out and training sets."),
+    seed: int = typer.Option(0),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Open loop: the policy's sampled actions against the recorded ones on held-out and training
+    frames (first action and the whole chunk, mm, against standing still; cosine; gripper)."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.data import DataError
+    from demojepa.evaluate.policy import eval_policy
+    from pipelines.store import StoreError
+
+    try:
+        result = eval_policy(str(checkpoint), str(pairs), samples=samples, seed=seed)
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    table = Table("frames", "windows", "first mm", "standing still", "chunk mm", "standing still", "cosine", "gripper")
+    for name in ("held_out", "train"):
+        r = result[name]
+        if r:
+            table.add_row(name, str(r["windows"]), f"{r['first_mm']:.1f}", f"{r['zero_first_mm']:.1f}",
+                          f"{r['chunk_mm']:.1f}", f"{r['zero_chunk_mm']:.1f}", f"{r['cosine']:.2f}", f"{r['gripper']:.3f}")
+    out.print(table)
+
+
 @eval_app.command("world-model")
 def eval_world_model_cmd(
     checkpoint: Path = typer.Option(..., "--checkpoint", help="A `djepa train stage0` run directory."),

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from demojepa.config import DemoJepaConfig
-from demojepa.data import DataError, PairWindows, StoreFrames, split_episodes
+from demojepa.data import DataError, PairWindows, PolicyWindows, StoreFrames, split_episodes
 from demojepa.encoder import VisionTransformer, encode_in_batches
 from pipelines.pairs import open_pairs
 
@@ -77,3 +77,43 @@ def pair_latents(pairs_path: str, encoder: VisionTransformer, cfg: DemoJepaConfi
     actions = torch.from_numpy(t_src.all_rows("action").astype(np.float32)) if has_actions else None
     frames = torch.from_numpy(np.ascontiguousarray(t_src.all_rows(key))) if keep_frames else None
     return PairLatents(h_t, h_s, rows, [str(t) for t in meta["task"]], train, val, states, actions, frames)
+
+
+NO_ACTIONS = "the pairs' target store has no actions; an action policy learns the target arm's actions"
+
+
+def check_policy_pairs(pairs_path: str, cfg: DemoJepaConfig) -> None:
+    """Refuse, before encoding anything, pairs that cannot train a policy: no target actions, or no
+    pair of `split.stage2_tasks`."""
+    pairs = open_pairs(pairs_path)
+    if "action" not in pairs.target.keys:
+        raise DataError(NO_ACTIONS)
+    tasks = sorted({str(t) for t in pairs.store.meta_table()["task"]})
+    if cfg.split.stage2_tasks and not set(tasks) & set(cfg.split.stage2_tasks):
+        raise DataError(f"no training pairs: none of the pairs' tasks ({tasks}) is in split.stage2_tasks "
+                        f"{list(cfg.split.stage2_tasks)}")
+
+
+def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[PolicyWindows, PolicyWindows | None]:
+    """Training (perturbed) and validation samples of the pairs of `split.stage2_tasks`."""
+    if latents.actions is None:
+        raise DataError(NO_ACTIONS)
+    tasks = cfg.split.stage2_tasks
+
+    def select(ids):
+        return [latents.pairs[i] for i in ids if not tasks or latents.tasks[i] in tasks]
+
+    train, val = select(latents.train), select(latents.val)
+    if not train:
+        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
+                        f"split.stage2_tasks {list(tasks)}")
+    p = cfg.policy
+
+    def windows(rows, r):
+        if p.vision == "pixels" and latents.frames is None:
+            raise DataError("a pixels policy needs the target frames (pair_latents(..., keep_frames=True))")
+        return PolicyWindows(latents.h_t, latents.h_s, rows, latents.states, latents.actions, p.horizon,
+                             p.obs_frames, n, r, with_goal=p.goal,
+                             frames=latents.frames if p.vision == "pixels" else None)
+
+    return windows(train, cfg.stage1.r), (windows(val, 0) if val else None)

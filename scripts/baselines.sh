@@ -10,17 +10,7 @@
 # stage-0 run's frozen encoder. Demo-DP: the same head conditioned on the stage-1 Dreamer Predictor's
 # goal. Both are evaluated on the held-out scenes of every task, with the step limits and success
 # checks Demo-JEPA gets (`djepa eval imitate`, the stage-2 run as world model: its encoder and split).
-set -euo pipefail
-cd "$(dirname "$0")/.."
-export MUJOCO_GL="${MUJOCO_GL:-egl}"
-R="${1:-runs/cl}"
-PRESET=tiny
-[ "${2:-}" = "--base" ] && PRESET=base
-B=.venv/bin/djepa
-W="${WORKERS:-2}"
-C=(--config "$PRESET" --set data.val_fraction=0.25)
-SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")
-save() { local out="$1"; shift; "$@" > "$out.part" && mv "$out.part" "$out"; }
+source "$(dirname "$0")/recipe_env.sh" "$@"
 
 save "$R/dp.json" $B train dp --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/dp" "${C[@]}" "${SPLIT[@]}" \
     --set run.ckpt_every=250 --json

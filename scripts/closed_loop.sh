@@ -15,27 +15,14 @@
 # zero-shot = pick_and_lift. Stage 0 trains on the play episodes and the stage-II demos only: the
 # bridging and zero-shot tasks have no task-specific action supervision. A quarter of each task's
 # demos (10 of 40) are held-out scenes, never trained on: the evaluation's scenes.
-set -euo pipefail
-cd "$(dirname "$0")/.."
-export MUJOCO_GL="${MUJOCO_GL:-egl}"
-R="${1:-runs/cl}"
-PRESET=tiny
-[ "${2:-}" = "--base" ] && PRESET=base
-B=.venv/bin/djepa
+source "$(dirname "$0")/recipe_env.sh" "$@"
 DEMOS="${DEMOS:-40}"
 PLAY="${PLAY:-25}"
 S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
-W="${WORKERS:-2}"
 STOP="${STOP_AFTER:-}"
-C=(--config "$PRESET" --set data.val_fraction=0.25)
-SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")
 # CEM / loop settings of the closed-loop table (README "Closed loop"); the plan's state term needs the
 # world model's state probe (world_model.state_probe, on in tiny and base)
 PLAN=(--set plan.state_weight="${STATE_WEIGHT:-0}" --set imitate.hold_last=true)
-mkdir -p "$R"
-# run a step, its --json summary to FILE only when it succeeds: a killed step leaves the previous
-# summary intact (the step itself resumes on the next run)
-save() { local out="$1"; shift; "$@" > "$out.part" && mv "$out.part" "$out"; }
 
 save "$R/generate.json" $B data generate -c configs/data/workspace.yaml --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
     -t pick_and_lift -n "$DEMOS" --play "$PLAY" -w "$W" --json

@@ -14,7 +14,8 @@ from demojepa.data import DataError
 from demojepa.latents import PairLatents
 from demojepa.policy import DiffusionPolicy, PolicyActor
 from demojepa.runs import load_policy
-from demojepa.train.policy import policy_windows, train_policy
+from demojepa.latents import policy_windows
+from demojepa.train.policy import train_policy
 from conftest import SMALL
 
 POLICY = {"policy.dim": 32, "policy.heads": 4, "policy.depth": 1, "policy.cond_depth": 1, "policy.horizon": 4,
@@ -208,3 +209,18 @@ def test_a_pixels_policy_learns_from_frames_and_acts_on_the_live_frame(policy_ru
     assert res.exit_code == 0, res.output
     rec = json.loads((tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()[0])
     assert rec["reason"] in ("success", "step_limit") and 1 <= rec["steps"] <= 12
+
+
+def test_eval_policy_compares_sampled_and_recorded_actions_open_loop(policy_runs):
+    from cli.app import app
+
+    d, out, _, _ = policy_runs
+    res = CliRunner().invoke(app, ["eval", "policy", "--checkpoint", str(out / "dp"), "--pairs", str(d / "pairs.zarr"),
+                                   "--samples", "32", "--json"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout[res.stdout.index("{"):])
+    assert r["method"] == "dp" and r["held_out"]["windows"] > 0 and r["train"]["windows"] == 32
+    # the trained policy's chunk goes where the recorded one does better than standing still, on its training frames
+    assert r["train"]["chunk_mm"] < r["train"]["zero_chunk_mm"] and -1 <= r["train"]["cosine"] <= 1
+    res = CliRunner().invoke(app, ["eval", "policy", "--checkpoint", str(d / "s0"), "--pairs", str(d / "pairs.zarr")])
+    assert res.exit_code != 0 and "no policy model" in res.output

@@ -21,54 +21,11 @@ import torch
 from torch import nn
 
 from demojepa.config import DemoJepaConfig
-from demojepa.data import DataError, PolicyWindows
 from demojepa.encoder_io import load_encoder
-from demojepa.latents import PairLatents, pair_latents
+from demojepa.latents import check_policy_pairs, pair_latents, policy_windows
 from demojepa.policy import DiffusionPolicy
 from demojepa.runs import DREAMER, copy_models, load_dreamer, save_encoder, save_policy
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
-
-
-NO_ACTIONS = "the pairs' target store has no actions; an action policy learns the target arm's actions"
-
-
-def check_pairs(pairs_path: str, cfg: DemoJepaConfig) -> None:
-    """Refuse, before encoding anything, pairs that cannot train a policy: no target actions, or no
-    pair of `split.stage2_tasks`."""
-    from pipelines.pairs import open_pairs
-
-    pairs = open_pairs(pairs_path)
-    if "action" not in pairs.target.keys:
-        raise DataError(NO_ACTIONS)
-    tasks = sorted({str(t) for t in pairs.store.meta_table()["task"]})
-    if cfg.split.stage2_tasks and not set(tasks) & set(cfg.split.stage2_tasks):
-        raise DataError(f"no training pairs: none of the pairs' tasks ({tasks}) is in split.stage2_tasks "
-                        f"{list(cfg.split.stage2_tasks)}")
-
-
-def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[PolicyWindows, PolicyWindows | None]:
-    """Training (perturbed) and validation samples of the pairs of `split.stage2_tasks`."""
-    if latents.actions is None:
-        raise DataError(NO_ACTIONS)
-    tasks = cfg.split.stage2_tasks
-
-    def select(ids):
-        return [latents.pairs[i] for i in ids if not tasks or latents.tasks[i] in tasks]
-
-    train, val = select(latents.train), select(latents.val)
-    if not train:
-        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
-                        f"split.stage2_tasks {list(tasks)}")
-    p = cfg.policy
-
-    def windows(rows, r):
-        if p.vision == "pixels" and latents.frames is None:
-            raise DataError("a pixels policy needs the target frames (pair_latents(..., keep_frames=True))")
-        return PolicyWindows(latents.h_t, latents.h_s, rows, latents.states, latents.actions, p.horizon,
-                             p.obs_frames, n, r, with_goal=p.goal,
-                             frames=latents.frames if p.vision == "pixels" else None)
-
-    return windows(train, cfg.stage1.r), (windows(val, 0) if val else None)
 
 
 class PolicyWithEMA(nn.Module):
@@ -158,7 +115,7 @@ def train_policy(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, *, e
             raise ValueError("policy.goal is Demo-DP's: train it with `djepa train demo-dp --stage1 RUN`")
         encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
     encoder.to(device)
-    check_pairs(pairs_path, cfg)
+    check_policy_pairs(pairs_path, cfg)
     latents = pair_latents(pairs_path, encoder, cfg, device, encode_progress,
                            keep_frames=cfg.policy.vision == "pixels")
     ds, vds = policy_windows(latents, cfg, n)

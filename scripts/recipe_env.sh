@@ -1,0 +1,18 @@
+# Shared by the closed-loop recipe (scripts/closed_loop.sh) and its baselines (scripts/baselines.sh),
+# sourced with the recipe's arguments: OUT (default runs/cl) and --base (the GPU twin's preset).
+# The split: stage I (paired videos) = reach, push_button, close_drawer; stage II (target actions) =
+# reach, push_button; a quarter of each task's demos are the held-out scenes.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+R="${1:-runs/cl}"
+PRESET=tiny
+[ "${2:-}" = "--base" ] && PRESET=base
+B=.venv/bin/djepa
+W="${WORKERS:-2}"
+C=(--config "$PRESET" --set data.val_fraction=0.25)
+SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")
+mkdir -p "$R"
+# run a step, its --json summary to FILE only when it succeeds: a killed step leaves the previous
+# summary intact (the step itself resumes on the next run)
+save() { local out="$1"; shift; "$@" > "$out.part" && mv "$out.part" "$out"; }
