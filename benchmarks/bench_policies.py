@@ -101,7 +101,7 @@ def main() -> None:
     # Demo-DP trains on goals precomputed once by the frozen predictor (`PolicyWindows.precompute_goals`)
     rates["demo_dp"] = train_rate(PolicyObjective(demo, predictor), {**pol(Bp), "goal": lat(Bp)}, pcfg.optim, args.steps)
     out["train_samples_per_s"] = rates
-    out["train_batch"] = {"stage0": B0, "stage1": B1, "stage2": B2, "dp": Bp, "demo_dp": Bp}
+    out["train_batch"] = {"stage0": B0, "stage1": B1, "stage2": B2, "dp": Bp, "dp_pixels": Bp, "demo_dp": Bp}
 
     # ---- per-action latency (no simulator, no encoder: the same for every method)
     wm.eval()
