@@ -100,6 +100,16 @@ def load_policy(path: str | Path, device: torch.device | None = None):
                              device)
 
 
+def load_policy_run(path: str | Path, device: torch.device | None = None):
+    """(encoder, `LoadedPolicy`) of a `djepa train dp` / `demo-dp` run: the policy, its JSON and, for
+    Demo-DP, the Dreamer Predictor saved beside it (the goals it was trained on)."""
+    encoder, policy, meta = load_policy(path, device)
+    loaded = LoadedPolicy(policy, meta)
+    if meta.get("method") == "demo-dp":
+        _, loaded.predictor, loaded.predictor_meta = load_dreamer(path, device)
+    return encoder, loaded
+
+
 @dataclass
 class LoadedPolicy:
     """An action policy's run: the policy, its JSON and, for Demo-DP, the Dreamer Predictor it was
@@ -153,7 +163,8 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
             setattr(models, f"{name}_meta", meta)
     for name, path in (("dp", dp), ("demo_dp", demo_dp)):
         if path:
-            enc_p, policy, meta = load_policy(path, device)
+            enc_p, loaded = load_policy_run(path, device)
+            meta = loaded.meta
             if meta.get("method") != POLICY_METHODS[name]:
                 raise CheckpointError(f"--{name.replace('_', '-')} {path} is a {meta.get('method')} run; "
                                       f"train one with `djepa train {POLICY_METHODS[name]}`")
@@ -163,8 +174,5 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
             if meta.get("robot") != wm_meta.get("robot"):
                 raise CheckpointError(f"the {POLICY_METHODS[name]} run {path} drives a {meta.get('robot')}; the world "
                                       f"model {world_model} a {wm_meta.get('robot')}")
-            loaded = LoadedPolicy(policy, meta)
-            if meta.get("method") == "demo-dp":
-                _, loaded.predictor, loaded.predictor_meta = load_dreamer(path, device)
             setattr(models, name, loaded)
     return models

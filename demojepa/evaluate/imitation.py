@@ -224,7 +224,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
 
     spec = METHODS[job.method]
     goals = spec.build(models, Prompt(z_s, delta, pair["frame_map"], target_latents))
-    follows = spec.goals and job.method != "random"
+    follows = follows_goals(job.method)
     t_attrs = pairs.target.attrs
     arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]),
                     camera=CameraSpec.from_attrs(t_attrs["camera"]),
@@ -252,10 +252,16 @@ def run_job(item: tuple[Context, Job]) -> dict:
     return record
 
 
+def follows_goals(method: str) -> bool:
+    """Whether a rollout of `method` walks the demo by goals (the report's progress figures): not
+    `random` (its "goal" is the current frame) nor a method without goals (`dp`)."""
+    return METHODS[method].goals and method != "random"
+
+
 def _failed(item: tuple[Context, Job], reason: str) -> dict:
     job = item[1]
     return {**asdict(job), "success": False, "reason": reason, "steps": 0, "log": [],
-            "follows_goals": METHODS[job.method].goals and job.method != "random"}
+            "follows_goals": follows_goals(job.method)}
 
 
 # ---------------------------------------------------------------------- the run

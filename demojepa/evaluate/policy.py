@@ -24,15 +24,15 @@ import torch
 
 from demojepa.config import config_from_dict
 from demojepa.latents import pair_latents, policy_windows
-from demojepa.runs import load_dreamer, load_policy
+from demojepa.runs import load_policy_run
 
 
 def eval_policy(checkpoint: str | Path, pairs: str, *, samples: int = 256, seed: int = 0,
                 device: torch.device | None = None) -> dict:
     device = device or torch.device("cpu")
-    encoder, policy, meta = load_policy(checkpoint, device)
+    encoder, loaded = load_policy_run(checkpoint, device)
+    policy, meta, predictor = loaded.policy, loaded.meta, loaded.predictor
     cfg = config_from_dict(meta["config"], f"{checkpoint} (its config)")
-    predictor = load_dreamer(checkpoint, device)[1] if policy.cfg.goal else None
     latents = pair_latents(pairs, encoder, cfg, device, keep_frames=policy.cfg.vision == "pixels")
     train, val = policy_windows(latents, cfg, int(meta["stage1"]["n"]))
     out = {"checkpoint": str(checkpoint), "pairs": str(pairs), "method": meta["method"], "samples": samples}
