@@ -139,7 +139,7 @@ def eval_imitate_cmd(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Results, videos and the resumable rollout log."),
     method: list[str] = typer.Option(["demojepa", "naive", "oracle"], "--method", "-m",
                                      help="Method(s): demojepa, demojepa-meanpool, naive, oracle, random (goal "
-                                     "sources for the CEM planner); dp, demo-dp (action policies)."),
+                                     "sources for the CEM planner); dp, demo-dp, xskill, vpp (action policies)."),
     suite: str = typer.Option("all", help="grounding | bridging | zeroshot | all (by the predictor's task split)."),
     episodes: int = typer.Option(10, "--episodes", "-n", min=1, help="Held-out scenes per task (at most; 10 tell a "
                                  "rate of 0.3 from 0.6 at 95 %: the Wilson intervals are in the results)."),
@@ -149,6 +149,8 @@ def eval_imitate_cmd(
     meanpool: Optional[Path] = typer.Option(None, help="Mean-pool-fusion predictor run for `demojepa-meanpool`."),
     dp: Optional[Path] = typer.Option(None, "--dp", help="Diffusion Policy run (`djepa train dp`) for `-m dp`."),
     demo_dp: Optional[Path] = typer.Option(None, "--demo-dp", help="Demo-DP run (`djepa train demo-dp`) for `-m demo-dp`."),
+    xskill: Optional[Path] = typer.Option(None, "--xskill", help="XSkill run (`djepa train xskill`) for `-m xskill`."),
+    vpp: Optional[Path] = typer.Option(None, "--vpp", help="VPP run (`djepa train vpp`) for `-m vpp`."),
     task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (default: every task of the suite)."),
     videos: int = typer.Option(1, min=0, help="Scenes per task and method that get a video (source | target)."),
     config: str = typer.Option("tiny", help="Preset or YAML whose `plan` (CEM) and `imitate` sections apply."),
@@ -159,7 +161,7 @@ def eval_imitate_cmd(
     """Closed-loop one-shot imitation (Algorithms 1 and 3): for each held-out scene the source arm's
     video is the prompt, the target arm starts at home in the same scene and plans with CEM in the
     world model toward each goal, advancing through the demo when the goal is reached (the action
-    policies `dp` / `demo-dp` act instead of the planner, on the same scenes and checks). Writes
+    policies `dp` / `demo-dp` / `xskill` / `vpp` act instead of the planner, on the same scenes and checks). Writes
     per-task success rates and suite averages (markdown, CSV, JSON), a bar plot and videos; an
     interrupted run resumes."""
     from demojepa.checkpoint import CheckpointError
@@ -169,7 +171,8 @@ def eval_imitate_cmd(
 
     cfg = model_config(config, overrides)
     for flag, path in (("--world-model", world_model), ("--pairs", pairs), ("--predictor", predictor),
-                       ("--meanpool", meanpool), ("--dp", dp), ("--demo-dp", demo_dp)):
+                       ("--meanpool", meanpool), ("--dp", dp), ("--demo-dp", demo_dp), ("--xskill", xskill),
+                       ("--vpp", vpp)):
         if path is not None and not path.exists():
             fail(f"{flag} {path} does not exist")
     try:
@@ -182,8 +185,9 @@ def eval_imitate_cmd(
 
             result = eval_imitation(str(world_model), str(pairs), out_dir, cfg, methods=list(method), suite=suite,
                                     episodes=episodes, workers=workers, predictor=predictor and str(predictor),
-                                    meanpool=meanpool and str(meanpool), dp=dp and str(dp),
-                                    demo_dp=demo_dp and str(demo_dp), tasks=list(task) or None, videos=videos,
+                                    meanpool=meanpool and str(meanpool),
+                                    policies={"dp": dp, "demo_dp": demo_dp, "xskill": xskill, "vpp": vpp},
+                                    tasks=list(task) or None, videos=videos,
                                     seed=seed, progress=progress)
     except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
         fail(str(e))

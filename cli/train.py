@@ -1,5 +1,5 @@
 """`djepa train ...`: the JEPA encoder, the stage-0 world model, the stage-1 Dreamer Predictor,
-stage-2 action co-training and the action-policy baselines (dp, demo-dp). Every command resumes when rerun and prints a `--json` summary."""
+stage-2 action co-training and the action-policy baselines (dp, demo-dp, xskill, vpp). Every command resumes when rerun and prints a `--json` summary."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from cli.common import (CONFIG_HELP, SET_HELP, emit_json, err, fail, fit_progres
 
 train_app = typer.Typer(help="Train the Demo-JEPA models: the JEPA encoder, the stage-0 world model, the "
                              "stage-1 Dreamer Predictor and stage-2 action co-training; and the baselines "
-                             "Diffusion Policy (dp) and Demo-DP.", no_args_is_help=True)
+                             "Diffusion Policy (dp), Demo-DP, XSkill and VPP.", no_args_is_help=True)
 
 
 def _check_encoder_sets(encoder: Path, overrides: list[str]) -> None:
@@ -167,7 +167,8 @@ def _train_policy(label: str, pairs: Path, out_dir: Path, config: str, overrides
 
     def run(bar):
         job = bar.add_task("encode frames", total=None)
-        return train_policy(str(pairs), cfg, out_dir, **{k: str(v) for k, v in source.items()}, max_steps=max_steps,
+        return train_policy(str(pairs), cfg, out_dir, **{k: v if k == "baseline" else str(v) for k, v in source.items()},
+                            max_steps=max_steps,
                             progress=fit_progress(bar, "train"),
                             encode_progress=lambda d, n: bar.update(job, completed=d, total=n))
 
@@ -209,3 +210,43 @@ def train_demo_dp_cmd(
     Predictor's latent goal from the source demo (paper, "Demo-DP"), on the same data. Writes
     OUT/policy.*, OUT/encoder.*, OUT/dreamer.*; evaluate with `djepa eval imitate -m demo-dp --demo-dp OUT`."""
     _train_policy("demo-dp", pairs, out_dir, config, overrides, max_steps, as_json, stage1=stage1)
+
+
+@train_app.command("xskill")
+def train_xskill_cmd(
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store whose target store has actions (the target arm's demos)."),
+    encoder: Path = typer.Option(..., "--encoder", help="The stage-0 run whose frozen encoder both phases see through."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=CONFIG_HELP),
+    overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop each phase after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Baseline: XSkill. Phase 1 (OUT/skill_discovery): skill prototypes discovered from both arms' videos of
+    split.stage1_tasks (Sinkhorn-balanced swapped prediction + time-contrastive, section xskill).
+    Phase 2: the Diffusion Policy of `train dp` conditioned on the skill, and the alignment
+    transformer that infers the skill from a demo's skill snapshot, on the target demos of
+    split.stage2_tasks. Writes OUT/policy.*, skills.*, aligner.*, encoder.*; evaluate with
+    `djepa eval imitate -m xskill --xskill OUT` (the snapshot then comes from the source video)."""
+    _train_policy("xskill", pairs, out_dir, config, overrides, max_steps, as_json, encoder_spec=encoder,
+                  baseline="xskill")
+
+
+@train_app.command("vpp")
+def train_vpp_cmd(
+    pairs: Path = typer.Option(..., "--pairs", help="Pairs store whose target store has actions (the target arm's demos)."),
+    encoder: Path = typer.Option(..., "--encoder", help="The stage-0 run whose frozen latents the video model predicts."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory (rerun the same command to resume)."),
+    config: str = typer.Option("tiny", "--config", "-c", help=CONFIG_HELP),
+    overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Stop each phase after this many steps (resume later)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """Baseline: VPP, scaled down (a latent video diffusion model trained here, not a downloaded one).
+    Phase 1 (OUT/video_model): future latents from the current frame and a task token, on both arms'
+    videos of split.stage1_tasks (section vpp). Phase 2: its one-pass predictive features through a
+    Video Former condition the Diffusion Policy of `train dp`, on the target demos of
+    split.stage2_tasks. Writes OUT/policy.*, video.*, former.*, encoder.*; evaluate with
+    `djepa eval imitate -m vpp --vpp OUT`."""
+    _train_policy("vpp", pairs, out_dir, config, overrides, max_steps, as_json, encoder_spec=encoder, baseline="vpp")
+

@@ -308,6 +308,10 @@ class PolicyConfig(_Strict):
     beta_schedule: Literal["squaredcos_cap_v2", "linear"] = "squaredcos_cap_v2"   # paper: squaredcos_cap_v2
     prediction: Literal["epsilon", "sample"] = "epsilon"                         # paper: epsilon
     goal: bool = False              # Demo-DP: also conditioned on the Dreamer Predictor's goal
+    # extra condition tokens from an adapter trained with the policy (XSkill's skill vector, VPP's
+    # Video Former tokens): `extra_tokens` tokens of `extra_dim` features; set by those trainers
+    extra_tokens: int = 0
+    extra_dim: int = 0
     ema_decay: float = 0.999        # the saved policy is this exponential moving average (diffusion_policy's; 0: off)
     optim: OptimConfig = OptimConfig(batch_size=64, lr=3e-4, weight_decay=1e-3, total=2000, warmup=100)
 
@@ -321,8 +325,91 @@ class PolicyConfig(_Strict):
             raise ValueError(f"policy.execute ({self.execute}) must be <= policy.horizon ({self.horizon})")
         if not 1 <= self.inference_steps <= self.diffusion_steps:
             raise ValueError("policy.inference_steps must be in [1, diffusion_steps]")
+        if (self.extra_tokens > 0) != (self.extra_dim > 0) or min(self.extra_tokens, self.extra_dim) < 0:
+            raise ValueError("policy.extra_tokens and policy.extra_dim must both be 0 or both >= 1")
         if not 0 <= self.dropout_attn < 1 or not 0 <= self.ema_decay < 1:
             raise ValueError("policy.dropout_attn and policy.ema_decay must be in [0, 1)")
+        return self
+
+
+class XSkillConfig(_Strict):
+    """XSkill (Xu et al. 2023), on the frozen encoder's latents (issue 19). Skill discovery: a clip
+    of `window` frames (its first and last frame, each pooled to `pool` x `pool` tokens) passes a
+    `depth`-layer transformer; its CLS token -> a unit `skill_dim` vector z, scored against
+    `prototypes` unit prototypes. Two views (latent noise `noise`, +-1 frame jitter) predict each
+    other's Sinkhorn codes (`sinkhorn_eps`, `sinkhorn_iters`; each embodiment balanced on its own)
+    at `temperature` (weight `swap_weight`), and a time-contrastive loss pulls clips within
+    `tcn_positive` frames together and pushes `tcn_negatives` clips beyond `tcn_negative` apart
+    (weight `tcn_weight`). Skill transfer: the Diffusion Policy of `policy` conditioned on z_t, and an
+    alignment transformer (`align_depth`) that predicts z_t from the current frame and a time-ordered
+    snapshot of `snapshot` skill vectors of the demo (MSE, weight `align_weight`, trained jointly);
+    at test the snapshot comes from the source arm's video."""
+
+    pool: int = 4
+    window: int = 9
+    dim: int = 128
+    depth: int = 2                  # XSkill: 8
+    heads: int = 4
+    skill_dim: int = 64             # XSkill: 256
+    prototypes: int = 32            # XSkill: 128
+    sinkhorn_eps: float = 0.03
+    sinkhorn_iters: int = 3
+    temperature: float = 0.1
+    swap_weight: float = 0.5
+    tcn_weight: float = 1.0
+    tcn_positive: int = 4
+    tcn_negative: int = 12
+    tcn_negatives: int = 16
+    noise: float = 0.1
+    snapshot: int = 32              # XSkill: 100
+    align_depth: int = 2            # XSkill: 16
+    align_weight: float = 1.0
+    optim: OptimConfig = OptimConfig(batch_size=64, lr=3e-4, weight_decay=1e-4, total=1500, warmup=50)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.dim % self.heads:
+            raise ValueError("xskill.dim must be divisible by xskill.heads")
+        if min(self.pool, self.depth, self.skill_dim, self.snapshot, self.align_depth, self.sinkhorn_iters) < 1:
+            raise ValueError("xskill.pool, depth, skill_dim, snapshot, align_depth, sinkhorn_iters must be >= 1")
+        if self.window < 2 or self.prototypes < 2 or self.tcn_negatives < 1:
+            raise ValueError("xskill.window and xskill.prototypes must be >= 2, tcn_negatives >= 1")
+        if not 0 < self.tcn_positive < self.tcn_negative:
+            raise ValueError("need 0 < xskill.tcn_positive < xskill.tcn_negative")
+        return self
+
+
+class VPPConfig(_Strict):
+    """VPP (Hu et al. 2025), scaled down and trained here on the frozen encoder's latents (no
+    downloaded video model; issue 19). The video model predicts the latents of `future` frames
+    `stride` apart (each pooled to `pool` x `pool` tokens) from the current frame's and a task token
+    (VPP's instruction), a `depth`-block transformer denoiser (DDPM, `diffusion_steps`,
+    squaredcos_cap_v2, epsilon), trained on both arms' videos. Its *predictive features* are the
+    hidden states of blocks `feature_blocks` over the future tokens in one pass at the noisiest step
+    from a fixed noise (VPP's single-step features); a Video Former (`former_queries` learned queries,
+    `former_depth` cross-attention layers, trained with the policy) turns them into the condition of
+    the Diffusion Policy of `policy`."""
+
+    pool: int = 4
+    future: int = 3
+    stride: int = 2
+    dim: int = 128
+    depth: int = 4
+    heads: int = 4
+    diffusion_steps: int = 100
+    feature_blocks: tuple[int, ...] = (1, 2)
+    former_queries: int = 8
+    former_depth: int = 2
+    optim: OptimConfig = OptimConfig(batch_size=64, lr=3e-4, weight_decay=1e-3, total=1500, warmup=50)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.dim % self.heads:
+            raise ValueError("vpp.dim must be divisible by vpp.heads")
+        if min(self.pool, self.future, self.stride, self.depth, self.former_queries, self.former_depth) < 1:
+            raise ValueError("vpp.pool, future, stride, depth, former_queries, former_depth must be >= 1")
+        if not self.feature_blocks or any(not 0 <= b < self.depth for b in self.feature_blocks):
+            raise ValueError(f"vpp.feature_blocks must name blocks in [0, {self.depth - 1}]")
         return self
 
 
@@ -392,6 +479,8 @@ class DemoJepaConfig(_Strict):
     plan: PlanConfig = PlanConfig()
     imitate: ImitateConfig = ImitateConfig()
     policy: PolicyConfig = PolicyConfig()
+    xskill: XSkillConfig = XSkillConfig()
+    vpp: VPPConfig = VPPConfig()
     data: DataConfig = DataConfig()
     run: RunConfig = RunConfig()
 

@@ -250,9 +250,11 @@ class PolicyWindows(Dataset):
 
     def __init__(self, h_t: torch.Tensor, h_s: torch.Tensor, pairs: list[tuple[int, int, np.ndarray]],
                  states: torch.Tensor, actions: torch.Tensor, horizon: int, obs_frames: int, n: int, r: int = 0,
-                 with_goal: bool = True, frames: torch.Tensor | None = None):
+                 with_goal: bool = True, frames: torch.Tensor | None = None, tasks: list[str] | None = None):
         self.h_t, self.h_s, self.pairs, self.states, self.actions = h_t, h_s, pairs, states, actions
         self.frames, self.goals = frames, None
+        self.extras: dict[str, torch.Tensor] = {}   # per-sample tensors of an adapter (XSkill, VPP), by name
+        self.tasks = list(tasks) if tasks is not None else [""] * len(pairs)   # each pair's task
         self.horizon, self.obs_frames, self.n, self.r, self.with_goal = horizon, obs_frames, n, r, with_goal
         self.index = np.array([(p, k) for p, (_, _, fm) in enumerate(pairs) for k in range(len(fm))],
                               dtype=np.int64).reshape(-1, 2)
@@ -270,7 +272,8 @@ class PolicyWindows(Dataset):
         m = min(self.horizon, L - k)
         chunk[:m] = self.actions[t0 + k:t0 + k + m]
         obs = self.frames if self.frames is not None else self.h_t
-        out = {"obs_hist": obs[hist], "state": self.states[t0 + k], "actions": chunk}
+        out = {"obs_hist": obs[hist], "state": self.states[t0 + k], "actions": chunk,
+               **{name: t[i] for name, t in self.extras.items()}}
         if self.with_goal:
             delta = int(np.random.default_rng(seed).integers(-self.r, self.r + 1)) if self.r and seed is not None else 0
             if self.goals is not None:
@@ -278,6 +281,11 @@ class PolicyWindows(Dataset):
             else:
                 out.update(self.goal_inputs(i, delta))
         return out
+
+    def target_rows(self) -> np.ndarray:
+        """Each sample's target row (an index into `h_t`, `states`, ...)."""
+        starts = np.array([t0 for t0, _, _ in self.pairs], dtype=np.int64)
+        return starts[self.index[:, 0]] + self.index[:, 1]
 
     def goal_inputs(self, i: int, delta: int) -> dict:
         """The Dreamer Predictor's inputs for sample i under perturbation delta."""

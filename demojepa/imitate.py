@@ -190,20 +190,22 @@ class RandomActor:
 # ---------------------------------------------------------------------- the registry
 @dataclass
 class Prompt:
-    """What a goal source may use in one rollout: the source demo's latents `z_s` (N, tokens, D),
-    Delta, the pair's frame map (target frame -> source frame) and the paired target recording's
-    latents, computed on demand (only the privileged `oracle` reads them)."""
+    """What a goal source (or an actor) may use in one rollout: the source demo's latents `z_s`
+    (N, tokens, D), Delta, the pair's frame map (target frame -> source frame), the paired target
+    recording's latents, computed on demand (only the privileged `oracle` reads them), and the
+    task's name (VPP's instruction)."""
 
     z_s: torch.Tensor
     delta: int
     frame_map: np.ndarray
     target_latents: Callable[[], torch.Tensor]
+    task: str = ""
 
 
 @dataclass(frozen=True)
 class MethodSpec:
     """A registered method of `djepa eval imitate`: `build(models, prompt) -> GoalSource`; `actor(models,
-    cfg) -> actor` (`reset()`, `act(z_t, s_t, goal, generator, rgb=frame) -> PlanResult`, `distance`), None for the
+    cfg, prompt) -> actor` (`reset()`, `act(z_t, s_t, goal, generator, rgb=frame) -> PlanResult`, `distance`), None for the
     CEM planner on the world model; `model` names the field of `demojepa.runs.Models` it needs (given
     by the evaluation's flag of that name), if any; `goals`: whether its goal source gives goals (a
     method without, `dp`, walks no demo: no epsilon, no goal index, no tracking of the goal's frame)."""
@@ -220,7 +222,7 @@ METHODS: dict[str, MethodSpec] = {}
 
 def register_method(name: str, model: str | None = None, actor: Callable | None = None, goals: bool = True):
     """Decorator: register `build(models, prompt) -> GoalSource` as method `name` of `djepa eval
-    imitate`, acted on by `actor(models, cfg)` (default: the CEM planner)."""
+    imitate`, acted on by `actor(models, cfg, prompt)` (default: the CEM planner)."""
     def deco(build):
         if name in METHODS:
             raise ValueError(f"method {name!r} is registered twice")
@@ -230,9 +232,9 @@ def register_method(name: str, model: str | None = None, actor: Callable | None 
     return deco
 
 
-def make_actor(spec: MethodSpec, models, cfg):
-    """The actor of method `spec` (the CEM planner on `models.world_model` unless it names one)."""
-    return spec.actor(models, cfg) if spec.actor else CEMPlanner(cfg.plan, models.world_model)
+def make_actor(spec: MethodSpec, models, cfg, prompt: Prompt):
+    """The actor of method `spec` for one rollout (the CEM planner on `models.world_model` unless it names one)."""
+    return spec.actor(models, cfg, prompt) if spec.actor else CEMPlanner(cfg.plan, models.world_model)
 
 
 @register_method("demojepa", model="predictor")
@@ -255,16 +257,20 @@ def _oracle(models, prompt: Prompt) -> GoalSource:
     return OracleGoals(prompt.target_latents(), prompt.frame_map, prompt.delta)
 
 
-@register_method("random", actor=lambda models, cfg: RandomActor(CEMPlanner(cfg.plan, models.world_model)))
+@register_method("random", actor=lambda models, cfg, prompt: RandomActor(CEMPlanner(cfg.plan, models.world_model)))
 def _random(models, prompt: Prompt) -> GoalSource:
     return RandomGoals()
 
 
-def _policy_actor(field: str):
-    def build(models, cfg):
+def _policy_actor(flag: str):
+    """The actor of the policy run `models.policies[flag]`, with its adapter's condition for this
+    rollout (XSkill: the source video's skill snapshot; VPP: the task's token) when it has one."""
+    def build(models, cfg, prompt):
         from demojepa.policy import PolicyActor
 
-        return PolicyActor(getattr(models, field).policy, cfg.plan.distance)
+        loaded = models.policies[flag]
+        extra = loaded.adapter.rollout_extra(prompt) if loaded.adapter is not None else None
+        return PolicyActor(loaded.policy, cfg.plan.distance, extra)
 
     return build
 
@@ -276,7 +282,17 @@ def _dp(models, prompt: Prompt) -> GoalSource:
 
 @register_method("demo-dp", model="demo_dp", actor=_policy_actor("demo_dp"))
 def _demo_dp(models, prompt: Prompt) -> GoalSource:
-    return DreamerGoals(models.demo_dp.predictor, prompt.z_s, prompt.delta)
+    return DreamerGoals(models.policies["demo_dp"].predictor, prompt.z_s, prompt.delta)
+
+
+@register_method("xskill", model="xskill", actor=_policy_actor("xskill"), goals=False)
+def _xskill(models, prompt: Prompt) -> GoalSource:
+    return NoGoal()
+
+
+@register_method("vpp", model="vpp", actor=_policy_actor("vpp"), goals=False)
+def _vpp(models, prompt: Prompt) -> GoalSource:
+    return NoGoal()
 
 
 # ---------------------------------------------------------------------- the loop

@@ -16,6 +16,18 @@ from demojepa.encoder import VisionTransformer, encode_in_batches
 from pipelines.pairs import open_pairs
 
 
+def pool_grid(z: torch.Tensor, pool: int) -> torch.Tensor:
+    """Patch latents (..., g*g, D) on the encoder's g x g grid, averaged to (..., pool*pool, D)
+    (`pool` must divide g): the few tokens per frame XSkill's and VPP's models see."""
+    *lead, n, d = z.shape
+    g = int(round(n ** 0.5))
+    if g * g != n or g % pool:
+        raise ValueError(f"cannot pool {n} patch tokens (a {g}x{g} grid?) to {pool}x{pool}")
+    x = z.reshape(-1, g, g, d).permute(0, 3, 1, 2)
+    x = torch.nn.functional.avg_pool2d(x, g // pool)
+    return x.permute(0, 2, 3, 1).reshape(*lead, pool * pool, d)
+
+
 def encode_source(encoder: VisionTransformer, source: StoreFrames, device, progress=None) -> torch.Tensor:
     """Latents h = LN(E(o)) of every row of `source`, in order, on the CPU."""
     return encode_in_batches(encoder.to(device), source.all_rows(source.key), device=device, progress=progress)
@@ -34,6 +46,11 @@ class PairLatents:
     states: torch.Tensor | None = None     # target rows' states / actions (stage 2), when the store has them
     actions: torch.Tensor | None = None
     frames: torch.Tensor | None = None     # target rows' frames (uint8), when asked for (a pixels policy)
+
+    def source_length(self, i: int) -> int:
+        """Rows of pair i's source episode (the source rows are stacked pair after pair)."""
+        end = self.pairs[i + 1][1] if i + 1 < len(self.pairs) else len(self.h_s)
+        return end - self.pairs[i][1]
 
     def windows(self, ids: list[int], n: int, r: int, with_actions: bool = False) -> PairWindows:
         """Stage-1 (or, `with_actions`, stage-2) samples of the pairs `ids`."""
@@ -101,7 +118,7 @@ def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[P
     tasks = cfg.split.stage2_tasks
 
     def select(ids):
-        return [latents.pairs[i] for i in ids if not tasks or latents.tasks[i] in tasks]
+        return [i for i in ids if not tasks or latents.tasks[i] in tasks]
 
     train, val = select(latents.train), select(latents.val)
     if not train:
@@ -109,11 +126,12 @@ def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[P
                         f"split.stage2_tasks {list(tasks)}")
     p = cfg.policy
 
-    def windows(rows, r):
+    def windows(ids, r):
         if p.vision == "pixels" and latents.frames is None:
             raise DataError("a pixels policy needs the target frames (pair_latents(..., keep_frames=True))")
-        return PolicyWindows(latents.h_t, latents.h_s, rows, latents.states, latents.actions, p.horizon,
-                             p.obs_frames, n, r, with_goal=p.goal,
-                             frames=latents.frames if p.vision == "pixels" else None)
+        return PolicyWindows(latents.h_t, latents.h_s, [latents.pairs[i] for i in ids], latents.states,
+                             latents.actions, p.horizon, p.obs_frames, n, r, with_goal=p.goal,
+                             frames=latents.frames if p.vision == "pixels" else None,
+                             tasks=[latents.tasks[i] for i in ids])
 
     return windows(train, cfg.stage1.r), (windows(val, 0) if val else None)

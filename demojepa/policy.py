@@ -26,6 +26,7 @@ closed-loop harness (`demojepa.imitate`), in place of the CEM planner.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -106,6 +107,9 @@ class DiffusionPolicy(nn.Module):
         if cfg.goal:
             self.goal_in = nn.Linear(enc.embed_dim, d)
             self.goal_pos = nn.Parameter(torch.zeros(n, d))
+        if cfg.extra_tokens:
+            self.extra_in = nn.Linear(cfg.extra_dim, d)
+            self.extra_pos = nn.Parameter(torch.zeros(cfg.extra_tokens, d))
         self.cond = nn.TransformerEncoder(_layer(d, cfg.heads, cfg.dropout_attn, False), cfg.cond_depth,
                                           enable_nested_tensor=False) if cfg.cond_depth else None
         self.time_mlp = nn.Sequential(nn.Linear(d, 4 * d), nn.Mish(), nn.Linear(4 * d, d))
@@ -120,7 +124,8 @@ class DiffusionPolicy(nn.Module):
         self.register_buffer("action_high", torch.ones(ACTION_DIM))
         self.register_buffer("state_mean", torch.zeros(ACTION_DIM))
         self.register_buffer("state_std", torch.ones(ACTION_DIM))
-        for p in (self.obs_pos, self.action_pos, *([self.goal_pos] if cfg.goal else [])):
+        for p in (self.obs_pos, self.action_pos, *([self.goal_pos] if cfg.goal else []),
+                  *([self.extra_pos] if cfg.extra_tokens else [])):
             nn.init.normal_(p, std=0.02)
         self._sched = None
 
@@ -149,9 +154,11 @@ class DiffusionPolicy(nn.Module):
         return self._sched
 
     # ------------------------------------------------------------------ the network
-    def condition(self, obs_hist: torch.Tensor, state: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+    def condition(self, obs_hist: torch.Tensor, state: torch.Tensor, goal: torch.Tensor | None = None,
+                  extra: torch.Tensor | None = None) -> torch.Tensor:
         """Condition tokens (B, M, dim) from the last F observations -- latents (B, F, N, D), or with
-        `vision: pixels` uint8 frames (B, F, H, W, 3) -- states (B, 7) and, for Demo-DP, goals (B, N, D)."""
+        `vision: pixels` uint8 frames (B, F, H, W, 3) -- states (B, 7), for Demo-DP goals (B, N, D),
+        and with `extra_tokens` the adapter's tokens (B, extra_tokens, extra_dim)."""
         B, Fr = obs_hist.shape[:2]
         if Fr != self.cfg.obs_frames:
             raise ValueError(f"the policy conditions on {self.cfg.obs_frames} frames, got {Fr}")
@@ -172,6 +179,12 @@ class DiffusionPolicy(nn.Module):
             if goal is None:
                 raise ValueError("a Demo-DP policy needs the Dreamer Predictor's goal")
             parts.append(self.goal_in(goal) + self.goal_pos)
+        if self.cfg.extra_tokens:
+            want = (self.cfg.extra_tokens, self.cfg.extra_dim)
+            if extra is None or tuple(extra.shape[1:]) != want:
+                raise ValueError(f"the policy needs its adapter's condition tokens {want}, got "
+                                 f"{None if extra is None else tuple(extra.shape[1:])}")
+            parts.append(self.extra_in(extra) + self.extra_pos)
         memory = torch.cat(parts, dim=1)
         return self.cond(memory) if self.cond is not None else memory
 
@@ -205,15 +218,49 @@ class DiffusionPolicy(nn.Module):
         return self.denormalise(x)
 
 
+class Adapter:
+    """What a baseline adds to the Diffusion Policy (XSkill, VPP): a `module` trained with it (and
+    averaged with it) whose output is the policy's extra condition, `tokens` x `dim`; `attach` puts
+    the per-sample inputs it needs on the windows (`PolicyWindows.extras`); `extra` gives the tokens
+    of a batch (`training`: the training batch, else validation, as at test); `aux_loss` its own
+    loss, if any; `save` writes its models into the finished run; `meta` goes into policy.json;
+    `rollout_extra(prompt)` the closed loop's `z_t -> tokens` for one rollout (`PolicyActor`)."""
+
+    method: str
+    module: nn.Module
+    tokens: int
+    dim: int
+    meta: dict
+
+    def attach(self, windows) -> None:
+        raise NotImplementedError
+
+    def extra(self, module: nn.Module, batch: dict, training: bool) -> torch.Tensor:
+        raise NotImplementedError
+
+    def aux_loss(self, module: nn.Module, batch: dict) -> tuple[torch.Tensor | None, dict]:
+        return None, {}
+
+    def save(self, run_dir, module: nn.Module) -> None:
+        raise NotImplementedError
+
+    def rollout_extra(self, prompt) -> Callable[[torch.Tensor], torch.Tensor]:
+        raise NotImplementedError
+
+
 class PolicyActor:
     """The closed loop's actor for a `DiffusionPolicy`: keeps the last `obs_frames` observations
     (latents, or frames with `vision: pixels`), predicts a chunk when the previous one's first
     `execute` actions are spent, returns one action per call.
     `distance` is the latent distance of the loop's goal test (Demo-DP's goal index advances as the
-    planner's does)."""
+    planner's does). `extra(z_t) -> (extra_tokens, extra_dim)`: the condition tokens of a policy with
+    an adapter (XSkill's predicted skill, VPP's predictive features), computed once per chunk."""
 
-    def __init__(self, policy: DiffusionPolicy, distance: str = "l1"):
-        self.policy, self.distance = policy, distance
+    def __init__(self, policy: DiffusionPolicy, distance: str = "l1",
+                 extra: Callable[[torch.Tensor], torch.Tensor] | None = None):
+        if bool(policy.cfg.extra_tokens) != (extra is not None):
+            raise ValueError("a policy with extra condition tokens needs its adapter (and only such a policy)")
+        self.policy, self.distance, self.extra = policy, distance, extra
         self.reset()
 
     def reset(self) -> None:
@@ -234,7 +281,8 @@ class PolicyActor:
         if not self._queue:
             s = torch.as_tensor(s_t, dtype=torch.float32).reshape(1, ACTION_DIM)
             goal = goal[None] if self.policy.cfg.goal and goal is not None else None
-            memory = self.policy.condition(torch.stack(self._history)[None], s, goal)
+            extra = self.extra(z_t)[None] if self.extra is not None else None
+            memory = self.policy.condition(torch.stack(self._history)[None], s, goal, extra)
             chunk = self.policy.sample(memory, generator)[0]
             self._queue = list(chunk[: self.policy.cfg.execute])
         a = self._queue.pop(0)

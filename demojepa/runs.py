@@ -9,6 +9,8 @@ they were trained on, side by side, each as `<name>.safetensors` + `<name>.json`
     stage 2       encoder.*  world_model.*  dreamer.* (F_wm fine-tuned, P_theta frozen: all the planner needs)
     dp            encoder.*  policy.*                (the Diffusion Policy baseline)
     demo-dp       encoder.*  policy.*  dreamer.*     (Demo-DP and the predictor whose goals it was trained on)
+    xskill        encoder.*  policy.*  skills.*  aligner.*   (skill model + prototypes, skill aligner)
+    vpp           encoder.*  policy.*  video.*   former.*    (latent video model, Video Former)
 
 Training checkpoints (`ckpt_*`, resumable) live in the same directory (`demojepa.train.loop`).
 Evaluations and the planner read runs only through this module: `load_world_model`,
@@ -18,7 +20,7 @@ Evaluations and the planner read runs only through this module: `load_world_mode
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -62,6 +64,11 @@ def save_policy(run_dir: str | Path, policy: torch.nn.Module, meta: dict) -> Pat
     return save_model(Path(run_dir) / POLICY, policy.state_dict(), {"kind": POLICY, **meta})
 
 
+def save_part(run_dir: str | Path, name: str, module: torch.nn.Module, meta: dict) -> Path:
+    """A baseline's model beside its policy (XSkill's `skills` / `aligner`, VPP's `video` / `former`)."""
+    return save_model(Path(run_dir) / name, module.state_dict(), {"kind": name, **meta})
+
+
 def copy_models(run_dir: str | Path, *sources: tuple[str | Path, str]) -> None:
     """Copy model `name` (both files) of each (run, name) in `sources` into `run_dir`, each file
     written beside and renamed (a killed copy leaves no half file)."""
@@ -100,34 +107,65 @@ def load_policy(path: str | Path, device: torch.device | None = None):
                              device)
 
 
+def _load_part(path: str | Path, name: str, build, device) -> torch.nn.Module:
+    from demojepa.checkpoint import load_model, load_state_strict
+
+    tensors, meta = load_model(run_root(path) / name, name)
+    module = build(meta)
+    load_state_strict(module, tensors, f"{name} {path}")
+    return module.eval().requires_grad_(False).to(device)
+
+
 def load_policy_run(path: str | Path, device: torch.device | None = None):
-    """(encoder, `LoadedPolicy`) of a `djepa train dp` / `demo-dp` run: the policy, its JSON and, for
-    Demo-DP, the Dreamer Predictor saved beside it (the goals it was trained on)."""
+    """(encoder, `LoadedPolicy`) of a `djepa train dp / demo-dp / xskill / vpp` run: the policy, its
+    JSON and the models saved beside it -- Demo-DP's Dreamer Predictor (the goals it was trained
+    on), XSkill's skill model and aligner, VPP's video model and Video Former (as its `adapter`)."""
+    from demojepa.config import VPPConfig, XSkillConfig
+
     encoder, policy, meta = load_policy(path, device)
     loaded = LoadedPolicy(policy, meta)
-    if meta.get("method") == "demo-dp":
+    method = meta.get("method")
+    if method == "demo-dp":
         _, loaded.predictor, loaded.predictor_meta = load_dreamer(path, device)
+    elif method == "xskill":
+        from demojepa.xskill import SkillAligner, SkillModel, XSkillAdapter
+
+        xc = XSkillConfig.from_dict(meta["xskill"], "policy.json: xskill")
+        loaded.adapter = XSkillAdapter(_load_part(path, "skills", lambda m: SkillModel(xc, encoder.cfg), device), xc,
+                                       encoder.cfg, meta["skills"],
+                                       _load_part(path, "aligner", lambda m: SkillAligner(xc, encoder.cfg), device))
+    elif method == "vpp":
+        from demojepa.vpp import LatentVideoModel, VideoFormer, VPPAdapter
+
+        vc, pc = VPPConfig.from_dict(meta["vpp"], "policy.json: vpp"), policy.cfg
+        video = _load_part(path, "video", lambda m: LatentVideoModel(vc, encoder.cfg, m["video"]["tasks"]), device)
+        loaded.adapter = VPPAdapter(video, vc, pc.dim, pc.heads, meta["video"],
+                                    _load_part(path, "former", lambda m: VideoFormer(vc, pc.dim, pc.heads), device))
     return encoder, loaded
 
 
 @dataclass
 class LoadedPolicy:
-    """An action policy's run: the policy, its JSON and, for Demo-DP, the Dreamer Predictor it was
-    trained with (its goals are the policy's condition)."""
+    """An action policy's run: the policy, its JSON and the models it needs beside it: for Demo-DP
+    the Dreamer Predictor it was trained with (its goals are the policy's condition); for XSkill /
+    VPP its `adapter` (`demojepa.policy.Adapter`: skills + aligner / video model + Video Former)."""
 
     policy: torch.nn.Module
     meta: dict
     predictor: torch.nn.Module | None = None
     predictor_meta: dict | None = None
+    adapter: object | None = None
 
 
-POLICY_METHODS = {"dp": "dp", "demo_dp": "demo-dp"}   # Models field -> the method its run must hold
+# Models.policies key (the evaluation's flag) -> the method its run must hold
+POLICY_METHODS = {"dp": "dp", "demo_dp": "demo-dp", "xskill": "xskill", "vpp": "vpp"}
 
 
 @dataclass
 class Models:
     """Everything a closed-loop rollout may need, loaded once per process: `E`, `F_wm` and the
-    Dreamer Predictors (conv3d `predictor`, mean-pool `meanpool`), with each run's JSON."""
+    Dreamer Predictors (conv3d `predictor`, mean-pool `meanpool`), with each run's JSON, and the
+    action policies' runs by flag (`policies`: dp, demo_dp, xskill, vpp)."""
 
     encoder: VisionTransformer
     world_model: torch.nn.Module
@@ -136,19 +174,18 @@ class Models:
     predictor_meta: dict | None = None
     meanpool: torch.nn.Module | None = None
     meanpool_meta: dict | None = None
-    dp: LoadedPolicy | None = None
-    demo_dp: LoadedPolicy | None = None
+    policies: dict[str, LoadedPolicy] = field(default_factory=dict)
 
     def predictor_metas(self) -> list[dict]:
-        demo = self.demo_dp.predictor_meta if self.demo_dp else None
+        demo = self.policies["demo_dp"].predictor_meta if "demo_dp" in self.policies else None
         return [m for m in (self.predictor_meta, self.meanpool_meta, demo) if m is not None]
 
 
 def load_models(world_model: str | Path, predictor: str | Path | None = None, meanpool: str | Path | None = None,
-                device: torch.device | None = None, *, dp: str | Path | None = None,
-                demo_dp: str | Path | None = None) -> Models:
-    """The world model's run, the predictors' and the action policies' runs; all must share one
-    encoder (the goals, the policies' inputs and the world model's latents live in one space)."""
+                device: torch.device | None = None, *, policies: dict[str, str | Path] | None = None) -> Models:
+    """The world model's run, the predictors' and the action policies' runs (`policies`: flag of
+    `POLICY_METHODS` -> run); all must share one encoder (the goals, the policies' inputs and the
+    world model's latents live in one space)."""
     device = device or torch.device("cpu")
     encoder, wm, wm_meta = load_world_model(world_model, device)
     models = Models(encoder, wm, wm_meta)
@@ -161,7 +198,9 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
                                       f"stage-2 run, which holds both)")
             setattr(models, name, pred)
             setattr(models, f"{name}_meta", meta)
-    for name, path in (("dp", dp), ("demo_dp", demo_dp)):
+    for name, path in (policies or {}).items():
+        if name not in POLICY_METHODS:
+            raise ValueError(f"unknown policy flag {name!r}; flags: {', '.join(POLICY_METHODS)}")
         if path:
             enc_p, loaded = load_policy_run(path, device)
             meta = loaded.meta
@@ -174,5 +213,5 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
             if meta.get("robot") != wm_meta.get("robot"):
                 raise CheckpointError(f"the {POLICY_METHODS[name]} run {path} drives a {meta.get('robot')}; the world "
                                       f"model {world_model} a {wm_meta.get('robot')}")
-            setattr(models, name, loaded)
+            models.policies[name] = loaded
     return models

@@ -97,9 +97,9 @@ def test_the_actor_runs_chunks_receding_horizon():
         chunks.append(sample(memory, g)[0])
         return chunks[-1][None]
 
-    def spy_condition(z_hist, state, goal=None):
+    def spy_condition(z_hist, state, goal=None, extra=None):
         seen.append(z_hist[0].clone())
-        return condition(z_hist, state, goal)
+        return condition(z_hist, state, goal, extra)
 
     policy.sample, policy.condition = spy_sample, spy_condition
     actor = PolicyActor(policy)
@@ -181,12 +181,12 @@ def test_bad_input_is_refused_with_the_problem_named(policy_runs, tmp_path):
     train_policy(pairs, _cfg(**{"data.val_fraction": 0.0, "policy.optim.total": 2, "policy.optim.warmup": 0}),
                  tmp_path / "all", encoder_spec=d / "s0")
     with pytest.raises(ImitationError, match="trained on .* of the evaluation's scenes"):
-        eval_imitation(str(d / "s0"), pairs, tmp_path / "ev", _cfg(), methods=["dp"], dp=str(tmp_path / "all"),
+        eval_imitation(str(d / "s0"), pairs, tmp_path / "ev", _cfg(), methods=["dp"], policies={"dp": str(tmp_path / "all")},
                        tasks=["push_button"], episodes=1)
     # suites reported by another split than the policy's actions came from
     with pytest.raises(ImitationError, match="trained on split"):
         eval_imitation(str(d / "s0"), pairs, tmp_path / "ev", _cfg(**{"split.stage2_tasks": ["push_button"]}),
-                       methods=["dp"], dp=str(out / "dp"), tasks=["push_button"], episodes=1)
+                       methods=["dp"], policies={"dp": str(out / "dp")}, tasks=["push_button"], episodes=1)
     assert not (tmp_path / "ev").exists()
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict, with_new_defaults
 from demojepa.evaluate.report import SUITES, summarise, write_reports
 from demojepa.imitate import METHODS, ImitationError, check_epsilon, demo_motion, step_limit
-from demojepa.runs import Models
+from demojepa.runs import POLICY_METHODS, Models
 
 SUITE_ALIASES = {"grounding": ("grounding",), "bridging": ("bridging",), "zeroshot": ("zero_shot",),
                  "zero_shot": ("zero_shot",), "all": SUITES}
@@ -66,8 +66,7 @@ class Context:
     out: str
     seed: int
     threads: int = 0                 # torch threads per worker (0: leave torch's default)
-    dp: str | None = None            # the action policies' runs (`dp`, `demo-dp`)
-    demo_dp: str | None = None
+    policies: tuple[tuple[str, str], ...] = ()   # the action policies' runs: (flag of POLICY_METHODS, path)
 
 
 # ---------------------------------------------------------------------- inputs
@@ -79,7 +78,7 @@ def suites_of(name: str) -> tuple[str, ...]:
 
 MODEL_FLAGS = {"predictor": "a stage-1 or stage-2 run with a conv3d Dreamer Predictor",
                "meanpool": "a stage-1 run with a meanpool Dreamer Predictor",
-               "dp": "a `djepa train dp` run", "demo_dp": "a `djepa train demo-dp` run"}
+               **{flag: f"a `djepa train {m}` run" for flag, m in POLICY_METHODS.items()}}
 
 
 def check_methods(methods: list[str], **runs: str | None) -> None:
@@ -97,10 +96,7 @@ def check_policies(models: Models, jobs: list[Job], split: SplitConfig) -> None:
     """An action policy must not have trained on a scene it is evaluated on (scenes by identity:
     task, variation, seed), nor on another task split than the suites are reported by (its actions
     would come from tasks the report calls bridging or zero-shot)."""
-    for name in ("dp", "demo_dp"):
-        loaded = getattr(models, name)
-        if loaded is None:
-            continue
+    for loaded in models.policies.values():
         method = loaded.meta.get("method")
         theirs = loaded.meta.get("config", {}).get("split")
         if theirs is not None and theirs != split.model_dump(mode="json"):
@@ -188,10 +184,10 @@ def _worker_state(ctx: Context) -> dict:
     from pipelines.workers import worker_cache
 
     cache = worker_cache("imitation", dict)
-    key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.dp, ctx.demo_dp, ctx.pairs)
+    key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.policies, ctx.pairs)
     if cache.get("key") != key:
         cache.clear()
-        models = load_models(ctx.world_model, ctx.predictor, ctx.meanpool, dp=ctx.dp, demo_dp=ctx.demo_dp)
+        models = load_models(ctx.world_model, ctx.predictor, ctx.meanpool, policies=dict(ctx.policies))
         cache.update(key=key, models=models, pairs=open_pairs(ctx.pairs), scenes=SceneCache())
     return cache
 
@@ -223,7 +219,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
             return encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
 
     spec = METHODS[job.method]
-    goals = spec.build(models, Prompt(z_s, delta, pair["frame_map"], target_latents))
+    prompt = Prompt(z_s, delta, pair["frame_map"], target_latents, job.task)
+    goals = spec.build(models, prompt)
     follows = follows_goals(job.method)
     t_attrs = pairs.target.attrs
     arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]),
@@ -236,7 +233,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
             return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
 
     eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance)
-    rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg), len(src), delta, cfg.imitate,
+    rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg, prompt), len(src), delta, cfg.imitate,
                       seed=ctx.seed + job.pair, epsilon=eps)
     track = tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta)
     if not spec.goals:
@@ -267,7 +264,7 @@ def _failed(item: tuple[Context, Job], reason: str) -> dict:
 # ---------------------------------------------------------------------- the run
 def _identity(ctx: Context, delta: int) -> dict:
     return {"world_model": ctx.world_model, "predictor": ctx.predictor, "meanpool": ctx.meanpool,
-            **{k: v for k, v in (("dp", ctx.dp), ("demo_dp", ctx.demo_dp)) if v},   # absent: older runs match
+            **dict(ctx.policies),   # absent: older runs match
             "pairs": ctx.pairs, "plan": ctx.config["plan"], "imitate": ctx.config["imitate"],
             "delta": delta, "seed": ctx.seed}
 
@@ -287,8 +284,8 @@ def _read_done(path: Path) -> dict[str, dict]:
 
 def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaConfig, *,
                    methods: list[str], suite: str = "all", episodes: int = 5, workers: int = 1,
-                   predictor: str | None = None, meanpool: str | None = None, dp: str | None = None,
-                   demo_dp: str | None = None, tasks: list[str] | None = None,
+                   predictor: str | None = None, meanpool: str | None = None,
+                   policies: dict[str, str] | None = None, tasks: list[str] | None = None,
                    videos: int = 1, seed: int = 0, progress: Callable[[dict], None] | None = None) -> dict:
     """Run (or resume) the evaluation; returns the summary written to `out/results.json`."""
     from pipelines.locking import locked_directory
@@ -296,12 +293,16 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
 
     suites = suites_of(suite)
     predictor = predictor or default_predictor(world_model, methods)
-    check_methods(methods, predictor=predictor, meanpool=meanpool, dp=dp, demo_dp=demo_dp)
+    policies = {k: str(v) for k, v in (policies or {}).items() if v}
+    unknown = sorted(set(policies) - set(POLICY_METHODS))
+    if unknown:
+        raise ImitationError(f"unknown policy flag(s) {unknown}; flags: {', '.join(POLICY_METHODS)}")
+    check_methods(methods, predictor=predictor, meanpool=meanpool, **policies)
     if episodes < 1:
         raise ImitationError(f"episodes must be >= 1, got {episodes}")
     ctx = Context(str(world_model), predictor and str(predictor), meanpool and str(meanpool), str(pairs),
-                  cfg.to_dict(), str(out), seed, threads=1 if workers > 1 else 0, dp=dp and str(dp),
-                  demo_dp=demo_dp and str(demo_dp))
+                  cfg.to_dict(), str(out), seed, threads=1 if workers > 1 else 0,
+                  policies=tuple(sorted(policies.items())))
     # load (and check) the models here, once: mismatched stages fail before any rollout, and the
     # in-process pool of `workers = 1` reuses them
     st = _worker_state(ctx)
@@ -361,7 +362,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
             pool.close()
         summary = summarise([results[j.key] for j in jobs], methods, split)
         summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
-                        "dp": dp, "demo_dp": demo_dp,
+                        **{flag: policies.get(flag) for flag in POLICY_METHODS},
                         "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
                         "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json"),
                         "out": str(out)})

@@ -1,4 +1,4 @@
-"""`djepa eval policy`: an action policy's (DP, Demo-DP) actions against the recorded ones, open loop.
+"""`djepa eval policy`: an action policy's (DP, Demo-DP, XSkill, VPP) actions against the recorded ones, open loop.
 
 On the training pairs' held-out scenes of the policy's stage-II tasks (and, to tell under- from
 overfitting, on a sample of its training frames): the policy samples a chunk from each frame's
@@ -35,6 +35,10 @@ def eval_policy(checkpoint: str | Path, pairs: str, *, samples: int = 256, seed:
     cfg = config_from_dict(meta["config"], f"{checkpoint} (its config)")
     latents = pair_latents(pairs, encoder, cfg, device, keep_frames=policy.cfg.vision == "pixels")
     train, val = policy_windows(latents, cfg, int(meta["stage1"]["n"]))
+    adapter = loaded.adapter
+    for ds in (train, val):
+        if ds is not None and adapter is not None:
+            adapter.attach(ds)
     out = {"checkpoint": str(checkpoint), "pairs": str(pairs), "method": meta["method"], "samples": samples}
     g = torch.Generator().manual_seed(seed)
     for name, ds in (("held_out", val), ("train", train)):
@@ -48,7 +52,8 @@ def eval_policy(checkpoint: str | Path, pairs: str, *, samples: int = 256, seed:
             goal = None
             if predictor is not None:
                 goal = b["goal"] if "goal" in b else predictor(b["z_t"], b["z_s"], b["z_sn"])
-            a = policy.sample(policy.condition(b["obs_hist"], b["state"], goal), g)
+            extra = adapter.extra(adapter.module, b, training=False) if adapter is not None else None
+            a = policy.sample(policy.condition(b["obs_hist"], b["state"], goal, extra), g)
         rec = b["actions"]
         first, chunk = a[:, 0, :3] - rec[:, 0, :3], a[:, :, :3].sum(1) - rec[:, :, :3].sum(1)
         out[name] = {

@@ -52,13 +52,14 @@ class FitResult:
     val: dict = field(default_factory=dict)
     val_initial: dict = field(default_factory=dict)   # validation before the first step (fresh runs)
     history: list[dict] = field(default_factory=list)
+    phases: dict = field(default_factory=dict)        # a two-phase run's first phase (XSkill, VPP): its summary
 
     def summary(self, **extra) -> dict:
         """The `--json` summary of a training command: `extra` (stage, paths) and the run's figures."""
         return {**extra, "run_dir": self.run_dir, "steps": self.steps, "total_steps": self.total_steps,
                 "resumed_from": self.resumed_from, "final_loss": self.loss, "samples_per_s": self.samples_per_s,
                 "wall_s": self.wall_s, "validation": self.val, "validation_before": self.val_initial,
-                "complete": self.steps >= self.total_steps}
+                "complete": self.steps >= self.total_steps, **({"phases": self.phases} if self.phases else {})}
 
 
 def schedule(optim: OptimConfig, batches_per_epoch: int) -> tuple[int, int]:
