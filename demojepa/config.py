@@ -345,7 +345,7 @@ class XSkillConfig(_Strict):
     snapshot of `snapshot` skill vectors of the demo (MSE, weight `align_weight`, trained jointly);
     at test the snapshot comes from the source arm's video."""
 
-    pool: int = 4
+    pool: int = 2                   # XSkill: one CNN vector per frame; 2x2 tokens here
     window: int = 9
     dim: int = 128
     depth: int = 2                  # XSkill: 8
