@@ -333,17 +333,10 @@ class PolicyConfig(_Strict):
 
 
 class XSkillConfig(_Strict):
-    """XSkill (Xu et al. 2023), on the frozen encoder's latents (issue 19). Skill discovery: a clip
-    of `window` frames (its first and last frame, each pooled to `pool` x `pool` tokens) passes a
-    `depth`-layer transformer; its CLS token -> a unit `skill_dim` vector z, scored against
-    `prototypes` unit prototypes. Two views (latent noise `noise`, +-1 frame jitter) predict each
-    other's Sinkhorn codes (`sinkhorn_eps`, `sinkhorn_iters`; each embodiment balanced on its own)
-    at `temperature` (weight `swap_weight`), and a time-contrastive loss pulls clips within
-    `tcn_positive` frames together and pushes `tcn_negatives` clips beyond `tcn_negative` apart
-    (weight `tcn_weight`). Skill transfer: the Diffusion Policy of `policy` conditioned on z_t, and an
-    alignment transformer (`align_depth`) that predicts z_t from the current frame and a time-ordered
-    snapshot of `snapshot` skill vectors of the demo (MSE, weight `align_weight`, trained jointly);
-    at test the snapshot comes from the source arm's video."""
+    """XSkill on the encoder's latents (issue 19; the model in `demojepa.xskill`): clips of `window`
+    frames (first and last, `pool`^2 tokens each) -> unit `skill_dim` skills, `prototypes`; Sinkhorn
+    swapped prediction + time-contrastive (`tcn_*`) losses; the policy of `policy` conditioned on the
+    skill an aligner (`align_depth`) infers from a `snapshot` of the demo's skills."""
 
     pool: int = 2                   # XSkill: one CNN vector per frame; 2x2 tokens here
     window: int = 9
@@ -372,23 +365,16 @@ class XSkillConfig(_Strict):
             raise ValueError("xskill.dim must be divisible by xskill.heads")
         if min(self.pool, self.depth, self.skill_dim, self.snapshot, self.align_depth, self.sinkhorn_iters) < 1:
             raise ValueError("xskill.pool, depth, skill_dim, snapshot, align_depth, sinkhorn_iters must be >= 1")
-        if self.window < 2 or self.prototypes < 2 or self.tcn_negatives < 1:
-            raise ValueError("xskill.window and xskill.prototypes must be >= 2, tcn_negatives >= 1")
-        if not 0 < self.tcn_positive < self.tcn_negative:
-            raise ValueError("need 0 < xskill.tcn_positive < xskill.tcn_negative")
+        if self.window < 2 or self.prototypes < 2 or self.tcn_negatives < 1 or not 0 < self.tcn_positive < self.tcn_negative:
+            raise ValueError("need xskill.window, prototypes >= 2, tcn_negatives >= 1, 0 < tcn_positive < tcn_negative")
         return self
 
 
 class VPPConfig(_Strict):
-    """VPP (Hu et al. 2025), scaled down and trained here on the frozen encoder's latents (no
-    downloaded video model; issue 19). The video model predicts the latents of `future` frames
-    `stride` apart (each pooled to `pool` x `pool` tokens) from the current frame's and a task token
-    (VPP's instruction), a `depth`-block transformer denoiser (DDPM, `diffusion_steps`,
-    squaredcos_cap_v2, epsilon), trained on both arms' videos. Its *predictive features* are the
-    hidden states of blocks `feature_blocks` over the future tokens in one pass at the noisiest step
-    from a fixed noise (VPP's single-step features); a Video Former (`former_queries` learned queries,
-    `former_depth` cross-attention layers, trained with the policy) turns them into the condition of
-    the Diffusion Policy of `policy`."""
+    """VPP scaled down and trained here (issue 19; the model in `demojepa.vpp`): a latent video
+    diffusion model of `future` frames `stride` apart (`pool`^2 tokens each) from the current frame
+    and a task token; its `feature_blocks` hidden states through a Video Former (`former_*`)
+    condition the policy of `policy`."""
 
     pool: int = 4
     future: int = 3
@@ -404,10 +390,9 @@ class VPPConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self):
-        if self.dim % self.heads:
-            raise ValueError("vpp.dim must be divisible by vpp.heads")
-        if min(self.pool, self.future, self.stride, self.depth, self.former_queries, self.former_depth) < 1:
-            raise ValueError("vpp.pool, future, stride, depth, former_queries, former_depth must be >= 1")
+        if self.dim % self.heads or min(self.pool, self.future, self.stride, self.depth, self.former_queries,
+                                        self.former_depth) < 1:
+            raise ValueError("need vpp.dim divisible by vpp.heads, pool, future, stride, depth, former_* >= 1")
         if not self.feature_blocks or any(not 0 <= b < self.depth for b in self.feature_blocks):
             raise ValueError(f"vpp.feature_blocks must name blocks in [0, {self.depth - 1}]")
         return self

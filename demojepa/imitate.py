@@ -19,9 +19,11 @@ straight to the source arm's latent); `oracle` = the paired *target* recording's
 frame matched to source frame `i + Delta` (privileged: for reference only); `random` = no goal,
 actions drawn from the planner's initial distribution (a floor). Actors: the CEM planner on the
 world model (every method above but `random`), or an action policy (`demojepa.policy.PolicyActor`:
-`dp`, a Diffusion Policy with no goal, and `demo-dp`, one conditioned on the Dreamer Predictor's
-goal, which advances as the planner's does). The loop does not care which: an actor maps
-`(z^t, s^t, goal)` to the next action.
+`dp`, a Diffusion Policy with no goal; `demo-dp`, one conditioned on the Dreamer Predictor's
+goal, which advances as the planner's does; `xskill`, one conditioned on the skill its aligner
+infers from the source video's skill snapshot; `vpp`, one conditioned on a video model's predictive
+features under the task's token). The loop does not care which: an actor maps `(z^t, s^t, goal)`
+to the next action.
 
 `TargetArm` is the target robot in its MuJoCo scene: an action `[dxyz, drpy, dgripper]` moves the
 measured tool pose `s_k` to `apply_action(s_k, a)` over the `CONTROL_HZ / fps` control ticks of one

@@ -223,7 +223,7 @@ class Adapter:
     averaged with it) whose output is the policy's extra condition, `tokens` x `dim`; `attach` puts
     the per-sample inputs it needs on the windows (`PolicyWindows.extras`); `extra` gives the tokens
     of a batch (`training`: the training batch, else validation, as at test); `aux_loss` its own
-    loss, if any; `save` writes its models into the finished run; `meta` goes into policy.json;
+    loss, if any; `parts` the models the finished run holds; `meta` goes into policy.json;
     `rollout_extra(prompt)` the closed loop's `z_t -> tokens` for one rollout (`PolicyActor`)."""
 
     method: str
@@ -241,7 +241,9 @@ class Adapter:
     def aux_loss(self, module: nn.Module, batch: dict) -> tuple[torch.Tensor | None, dict]:
         return None, {}
 
-    def save(self, run_dir, module: nn.Module) -> None:
+    def parts(self, module: nn.Module) -> dict[str, nn.Module]:
+        """The models the finished run holds beside the policy, by file name (`module`: the trained
+        adapter module, averaged)."""
         raise NotImplementedError
 
     def rollout_extra(self, prompt) -> Callable[[torch.Tensor], torch.Tensor]:

@@ -190,11 +190,8 @@ class VPPAdapter(Adapter):
     def extra(self, module, batch, training):
         return module(batch["features"])
 
-    def save(self, run_dir, module: nn.Module) -> None:
-        from demojepa.runs import save_part
-
-        save_part(run_dir, "video", self.video, self.meta)
-        save_part(run_dir, "former", module, self.meta)
+    def parts(self, module: nn.Module) -> dict[str, nn.Module]:
+        return {"video": self.video, "former": module}
 
     @torch.inference_mode()
     def rollout_extra(self, prompt):

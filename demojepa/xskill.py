@@ -224,11 +224,8 @@ class XSkillAdapter(Adapter):
         return self.weight * mse, {"align_mse": float(mse.detach()),
                                    "align_cos": float((pred * batch["skill"]).sum(-1).mean().detach())}
 
-    def save(self, run_dir, module: nn.Module) -> None:
-        from demojepa.runs import save_part
-
-        save_part(run_dir, "skills", self.skills, self.meta)
-        save_part(run_dir, "aligner", module, self.meta)
+    def parts(self, module: nn.Module) -> dict[str, nn.Module]:
+        return {"skills": self.skills, "aligner": module}
 
     @torch.inference_mode()
     def rollout_extra(self, prompt):

@@ -24,7 +24,7 @@ from demojepa.config import DemoJepaConfig
 from demojepa.encoder_io import load_encoder
 from demojepa.latents import check_policy_pairs, pair_latents, policy_windows
 from demojepa.policy import Adapter, DiffusionPolicy
-from demojepa.runs import DREAMER, copy_models, load_dreamer, save_encoder, save_policy
+from demojepa.runs import DREAMER, copy_models, load_dreamer, save_encoder, save_part, save_policy
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
 
 
@@ -102,7 +102,7 @@ class PolicyObjective:
         if self.adapter:
             aux, logs = self.adapter.aux_loss(adapter, batch)
             if aux is not None:
-                logs = {"policy": float(loss), **logs}
+                logs = {"policy": float(loss.detach()), **logs}
                 loss = loss + aux
         return loss, logs
 
@@ -196,7 +196,8 @@ def train_policy(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, *, e
     if result.steps >= result.total_steps and is_main_process():
         run_dir = Path(run_dir)
         if adapter is not None:
-            adapter.save(run_dir, objective.module.final_adapter)
+            for name, module in adapter.parts(objective.module.final_adapter).items():
+                save_part(run_dir, name, module, adapter.meta)
         if predictor is not None:
             copy_models(run_dir, (stage1, DREAMER), (stage1, "encoder"))
         else:

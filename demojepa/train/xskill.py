@@ -18,22 +18,9 @@ from pathlib import Path
 import torch
 
 from demojepa.config import DemoJepaConfig
-from demojepa.data import DataError
 from demojepa.latents import PairLatents, pool_grid
-from demojepa.train.loop import fit
+from demojepa.train.phases import both_arms_videos, fit_first_phase
 from demojepa.xskill import SkillClips, SkillModel, SkillObjective, XSkillAdapter
-
-
-def _episodes(latents: PairLatents, ids: list[int], tasks) -> list[tuple[int, int, int]]:
-    """(first row in the stacked target + source rows, length, embodiment 0 target / 1 source) of
-    both sides of the pairs `ids` of `tasks` (all when empty)."""
-    n_t = len(latents.h_t)
-    out = []
-    for i in ids:
-        if not tasks or latents.tasks[i] in tasks:
-            t0, s0, fm = latents.pairs[i]
-            out += [(t0, len(fm), 0), (n_t + s0, latents.source_length(i), 1)]
-    return out
 
 
 def agreement(model: SkillModel, latents: PairLatents, ids: list[int], pool: int) -> dict:
@@ -62,28 +49,17 @@ def agreement(model: SkillModel, latents: PairLatents, ids: list[int], pool: int
 
 def prepare_xskill(latents: PairLatents, encoder, cfg: DemoJepaConfig, run_dir: Path, *, device=None,
                    max_steps=None, progress=None):
-    """Skill discovery (resumed in `run_dir/skill_discovery`); (adapter, its FitResult), adapter None while
-    unfinished."""
-    if cfg.policy.vision != "latents":
-        raise DataError("XSkill's skills live on the encoder's latents: policy.vision must be latents")
+    """Skill discovery (resumed in `run_dir/skill_discovery`); (adapter, its FitResult), adapter None
+    while unfinished."""
     c = cfg.xskill
-    g = encoder.cfg.img_size // encoder.cfg.patch_size
-    if g % c.pool:
-        raise DataError(f"xskill.pool {c.pool} must divide the encoder's {g}x{g} patch grid")
-    tasks = cfg.split.stage1_tasks
-    pooled = torch.cat([pool_grid(latents.h_t, c.pool), pool_grid(latents.h_s, c.pool)])
-    train_eps, val_eps = _episodes(latents, latents.train, tasks), _episodes(latents, latents.val, tasks)
-    if not train_eps:
-        raise DataError(f"no videos for skill discovery: no training pair of split.stage1_tasks {list(tasks)}")
+    data = both_arms_videos(latents, encoder, cfg, "xskill", c.pool, lambda i, arm: arm)
     model = SkillModel(c, encoder.cfg)
-    config = {**cfg.to_dict(), "stage": "xskill-skills"}
-    result = fit(SkillObjective(model), SkillClips(pooled, train_eps, c), c.optim, cfg.run, run_dir / "skill_discovery", config,
-                 val_dataset=SkillClips(pooled, val_eps, c) if val_eps else None, device=device,
-                 max_steps=max_steps, progress=progress)
+    result = fit_first_phase(SkillObjective(model), SkillClips, data, c, cfg, run_dir, "skill_discovery",
+                             "xskill-skills", device=device, max_steps=max_steps, progress=progress)
     if result.steps < result.total_steps:
         return None, result
     model = model.cpu().eval().requires_grad_(False)
-    val_ids = [i for i in latents.val if not tasks or latents.tasks[i] in tasks]
-    result.val.update(agreement(model, latents, val_ids, c.pool))
-    meta = {"step": result.steps, "validation": result.val}
-    return XSkillAdapter(model, cfg.xskill, encoder.cfg, meta), result
+    tasks = cfg.split.stage1_tasks
+    result.val.update(agreement(model, latents, [i for i in latents.val if not tasks or latents.tasks[i] in tasks],
+                                c.pool))
+    return XSkillAdapter(model, c, encoder.cfg, {"step": result.steps, "validation": result.val}), result
