@@ -371,10 +371,9 @@ class XSkillConfig(_Strict):
 
 
 class VPPConfig(_Strict):
-    """VPP scaled down and trained here (issue 19; the model in `demojepa.vpp`): a latent video
-    diffusion model of `future` frames `stride` apart (`pool`^2 tokens each) from the current frame
-    and a task token; its `feature_blocks` hidden states through a Video Former (`former_*`)
-    condition the policy of `policy`."""
+    """VPP scaled down and trained here (issue 19; `demojepa.vpp`): a latent video diffusion model of
+    `future` frames `stride` apart (`pool`^2 tokens each) from the current frame and a task token; its
+    `feature_blocks` hidden states through a Video Former (`former_*`) condition the policy."""
 
     pool: int = 4
     future: int = 3
@@ -383,6 +382,7 @@ class VPPConfig(_Strict):
     depth: int = 4
     heads: int = 4
     diffusion_steps: int = 100
+    prediction: Literal["v_prediction", "epsilon"] = "v_prediction"   # SVD's v; epsilon: the ablation row
     feature_blocks: tuple[int, ...] = (1, 2)
     former_queries: int = 8
     former_depth: int = 2

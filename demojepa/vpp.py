@@ -9,8 +9,10 @@ here; the analogue is trained on our stores (say so when reporting it):
   latents of the next `future` frames, `stride` recorded frames apart, each pooled to P = `pool`^2
   tokens (`latents.pool_grid`), conditioned on the current frame's pooled latents and a task token
   (VPP's language instruction: one learned embedding per task it trained on, one more for a task it
-  never saw). DDPM, epsilon prediction, squaredcos_cap_v2 (diffusers' scheduler); trained on both
-  arms' videos. Latents are divided by their training std (`scale`) so that noise and signal match.
+  never saw). DDPM, squaredcos_cap_v2 (diffusers' scheduler), `prediction` v (Stable Video
+  Diffusion's parameterisation: at the noisiest step it is the clean future itself; with epsilon the
+  last step's x0 estimate divides by sqrt(alpha_bar) ~ 0 and the samples are noise, measured in the
+  README); trained on both arms' videos. Latents are divided by their training std (`scale`) so that noise and signal match.
 - `features`: one pass at the noisiest step from a fixed noise (a buffer, so the features are a
   function of the frame and the task): the hidden states of blocks `feature_blocks` over the
   future tokens, concatenated, (B, future * P, len(feature_blocks) * dim).
@@ -53,7 +55,7 @@ class LatentVideoModel(nn.Module):
             from diffusers import DDPMScheduler
 
             self._sched = DDPMScheduler(num_train_timesteps=self.cfg.diffusion_steps,
-                                        beta_schedule="squaredcos_cap_v2", prediction_type="epsilon",
+                                        beta_schedule="squaredcos_cap_v2", prediction_type=self.cfg.prediction,
                                         clip_sample=False)
         return self._sched
 
@@ -63,7 +65,7 @@ class LatentVideoModel(nn.Module):
         return torch.tensor([self.tasks.index(n) if n in self.tasks else unseen for n in names])
 
     def forward(self, noisy: torch.Tensor, k: torch.Tensor, obs: torch.Tensor, task: torch.Tensor):
-        """(predicted noise (B, future*P, D), hidden states of every block over the future tokens)
+        """(the prediction -- noise or velocity -- (B, future*P, D), hidden states of every block over the future tokens)
         for scaled noisy future latents (B, future*P, D) at steps k (B,), the current frame's pooled
         latents obs (B, P, D) and task ids (B,)."""
         d = self.cfg.dim
@@ -79,8 +81,9 @@ class LatentVideoModel(nn.Module):
         x0 = future.flatten(1, 2) / self.scale
         noise = torch.randn(x0.shape, generator=g).to(x0.device)
         k = torch.randint(0, self.cfg.diffusion_steps, (len(x0),), generator=g).to(x0.device)
-        eps, _ = self(self.scheduler.add_noise(x0, noise, k), k, obs, task)
-        return ((eps - noise) ** 2).mean()
+        out, _ = self(self.scheduler.add_noise(x0, noise, k), k, obs, task)
+        target = noise if self.cfg.prediction == "epsilon" else self.scheduler.get_velocity(x0, noise, k)
+        return ((out - target) ** 2).mean()
 
     @torch.no_grad()
     def predict(self, obs: torch.Tensor, task: torch.Tensor, steps: int = 10, g=None) -> torch.Tensor:
@@ -91,8 +94,8 @@ class LatentVideoModel(nn.Module):
         ddim.set_timesteps(steps)
         x = torch.randn((len(obs), self.future_tokens, self.noise.shape[1]), generator=g).to(obs.device)
         for k in ddim.timesteps:
-            eps, _ = self(x, k.expand(len(x)).to(obs.device), obs, task)
-            x = ddim.step(eps, k, x).prev_sample
+            out, _ = self(x, k.expand(len(x)).to(obs.device), obs, task)
+            x = ddim.step(out, k, x).prev_sample
         return (x * self.scale).reshape(len(obs), self.cfg.future, -1, x.shape[-1])
 
     @torch.no_grad()

@@ -147,6 +147,20 @@ def test_stage0_trains_on_play_and_stage2_demos_and_play_never_changes_the_held_
     assert set(only_reach.train) == set(play) | {e for e in before.train if e < 6}   # push_button: no demos
 
 
+def test_held_out_scenes_are_known_wherever_the_evaluation_runs(tmp_path, monkeypatch):
+    from demojepa.data import DataError
+    from demojepa.evaluate.world_model import is_training_store
+
+    store = tmp_path / "runs" / "panda.zarr"
+    store.mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    assert is_training_store(store, {"store": "runs/panda.zarr"})           # recorded relative, run from there
+    assert not is_training_store(tmp_path / "other.zarr", {"store": str(store)})
+    monkeypatch.chdir(store)                                                 # elsewhere: not "another store"
+    with pytest.raises(DataError, match="relative to where it was trained"):
+        is_training_store(store, {"store": "runs/panda.zarr"})
+
+
 def test_wilson_interval():
     lo, hi = wilson(5, 10)
     assert abs(lo - 0.2366) < 1e-3 and abs(hi - 0.7634) < 1e-3

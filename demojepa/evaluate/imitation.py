@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict, with_new_defaults
+from demojepa.data import DataError
 from demojepa.evaluate.report import SUITES, summarise, write_reports
 from demojepa.imitate import METHODS, ImitationError, check_epsilon, demo_motion, step_limit
 from demojepa.runs import POLICY_METHODS, Models
@@ -140,13 +141,16 @@ def predictor_delta_and_split(models: Models, cfg: DemoJepaConfig) -> tuple[int,
 def held_out_jobs(pairs, wm_meta: dict, split: SplitConfig, suites: tuple[str, ...], methods: list[str],
                   episodes: int, tasks: list[str] | None, videos: int) -> list[Job]:
     """Up to `episodes` held-out scenes per task of the chosen suites, every method on each."""
-    from demojepa.evaluate.world_model import same_path
+    from demojepa.evaluate.world_model import is_training_store
 
     if pairs.target.attrs.get("robot") != wm_meta.get("robot"):
         raise ImitationError(f"the world model drives a {wm_meta.get('robot')}; the pairs' target arm is "
                              f"{pairs.target.attrs.get('robot')}")
     meta = pairs.store.meta_table()
-    own_store = same_path(pairs.target.path, wm_meta["store"])
+    try:
+        own_store = is_training_store(pairs.target.path, wm_meta)
+    except DataError as e:
+        raise ImitationError(str(e)) from None
     held = set(wm_meta["split"]["val"]) if own_store else set(range(pairs.target.n_episodes))
     s_tasks = pairs.source.meta_table()["task"]
     known = sorted(set(str(t) for t in meta["task"]))

@@ -42,6 +42,19 @@ def same_path(a: str | Path, b: str | Path) -> bool:
         return False
 
 
+def is_training_store(store: str | Path, meta: dict) -> bool:
+    """Whether `store` is the one a world model trained on (then its held-out split applies; any
+    other store is unseen). A store recorded by a path relative to where it trained, which does not
+    exist from here, cannot be told apart: an error, since calling it "another store" would count
+    every episode held out, the training scenes too."""
+    recorded = Path(meta["store"])
+    if not recorded.is_absolute() and not recorded.exists():
+        raise DataError(f"the world model's training store is recorded as {str(recorded)!r}, relative to where it "
+                        f"was trained, and is not found from {Path.cwd()}: run from that directory, so that its "
+                        f"held-out scenes are known")
+    return same_path(store, recorded)
+
+
 def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
                      random_actions: int = 16, near_mm: float = 10.0, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
                      device: torch.device | None = None,
@@ -53,7 +66,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
         n_eps = s.n_episodes
     if meta.get("robot") and robot != meta["robot"]:
         raise DataError(f"the world model was trained on a {meta['robot']} store; {store} is a {robot} store")
-    held_out = "validation split" if same_path(store, meta["store"]) else "all episodes"
+    held_out = "validation split" if is_training_store(store, meta) else "all episodes"
     episodes = meta["split"]["val"] if held_out == "validation split" else list(range(n_eps))
     if not episodes:
         raise DataError("no held-out episodes: the run's validation split is empty (data.val_fraction = 0); "

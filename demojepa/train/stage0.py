@@ -118,6 +118,7 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
         save_world_model(run_dir, wm,
                    {"world_model": cfg.world_model.model_dump(mode="json"),
                     "encoder": enc_cfg.model_dump(mode="json"), "stage0": cfg.stage0.model_dump(mode="json"),
-                    "config": cfg.to_dict(), "store": str(store), "split": {"train": split.train, "val": split.val},
+                    "config": cfg.to_dict(), "store": str(Path(store).resolve()),   # absolute: evaluations run anywhere
+                    "split": {"train": split.train, "val": split.val},
                     "robot": train.robot, "fps": train.fps, "data_key": cfg.data.key, "step": result.steps})
     return result
