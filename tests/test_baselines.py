@@ -41,11 +41,12 @@ def baseline_runs(paired_runs, tmp_path_factory):
 
 
 def test_sinkhorn_balances_prototypes_over_the_batch():
-    scores = torch.randn(64, 8)
-    scores[:, 0] += 5                                  # every sample prefers prototype 0
-    q = sinkhorn(scores, 0.05, 3)
-    assert torch.allclose(q.sum(1), torch.ones(64), atol=1e-4)
-    assert q.sum(0).max() < 2 * 64 / 8                 # ... but no prototype takes the batch
+    scores = torch.randn(64, 8, generator=torch.Generator().manual_seed(0))
+    scores[:, 0] += 5                                  # every sample prefers prototype 0 (a softmax gives it all 64)
+    assert torch.softmax(scores / 0.05, -1).sum(0)[0] > 63
+    q = sinkhorn(scores, 0.05, 3)                      # XSkill's 3 iterations: no prototype takes the batch
+    assert torch.allclose(q.sum(1), torch.ones(64), atol=1e-4) and q.sum(0).max() < 64 / 2
+    assert torch.allclose(sinkhorn(scores, 0.05, 100).sum(0), torch.full((8,), 8.0), atol=0.5)   # converged: equal shares
 
 
 def test_xskill_discovers_skills_and_its_policy_learns(baseline_runs):

@@ -1,4 +1,4 @@
-"""`djepa train dp` / `djepa train demo-dp`: the action-policy baselines (issue 19).
+"""`djepa train dp` / `demo-dp` / `xskill` / `vpp`: the action-policy baselines (issue 19).
 
 DP (Diffusion Policy) learns the target arm's actions from its own demos: the target episodes of
 the pairs of `split.stage2_tasks` (stage II's action-supervised data, the paper's), the pairs whose
@@ -9,6 +9,8 @@ addition on the frozen Dreamer Predictor's latent goal of each frame (a stage-1 
 stage-0 run; Demo-DP: of the predictor's run, the space its goals live in): every frame is encoded
 once. The run directory ends with `policy.{safetensors,json}`, `encoder.*` and, for Demo-DP,
 `dreamer.*` (the goals it was trained on): everything `eval imitate -m dp / demo-dp` loads.
+XSkill and VPP are the same head with an `Adapter` (`demojepa.policy`) trained beside it, after a
+first phase of their own (`train/xskill.py`, `train/vpp.py`, on `train/phases.py`).
 """
 
 from __future__ import annotations
