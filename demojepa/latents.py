@@ -52,6 +52,18 @@ class PairLatents:
         end = self.pairs[i + 1][1] if i + 1 < len(self.pairs) else len(self.h_s)
         return end - self.pairs[i][1]
 
+    def task_ids(self, tasks, field: str) -> tuple[list[int], list[int]]:
+        """(training, held-out) pairs whose task is in `tasks` (every task when empty); an error
+        naming the config `field` when no training pair is left."""
+        def select(ids):
+            return [i for i in ids if not tasks or self.tasks[i] in tasks]
+
+        train, val = select(self.train), select(self.val)
+        if not train:
+            raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(self.tasks))}) is in "
+                            f"{field} {list(tasks)}")
+        return train, val
+
     def windows(self, ids: list[int], n: int, r: int, with_actions: bool = False) -> PairWindows:
         """Stage-1 (or, `with_actions`, stage-2) samples of the pairs `ids`."""
         if with_actions and self.actions is None:
@@ -115,15 +127,7 @@ def policy_windows(latents: PairLatents, cfg: DemoJepaConfig, n: int) -> tuple[P
     """Training (perturbed) and validation samples of the pairs of `split.stage2_tasks`."""
     if latents.actions is None:
         raise DataError(NO_ACTIONS)
-    tasks = cfg.split.stage2_tasks
-
-    def select(ids):
-        return [i for i in ids if not tasks or latents.tasks[i] in tasks]
-
-    train, val = select(latents.train), select(latents.val)
-    if not train:
-        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
-                        f"split.stage2_tasks {list(tasks)}")
+    train, val = latents.task_ids(cfg.split.stage2_tasks, "split.stage2_tasks")
     p = cfg.policy
 
     def windows(ids, r):

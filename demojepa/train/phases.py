@@ -24,19 +24,17 @@ def both_arms_videos(latents: PairLatents, encoder, cfg: DemoJepaConfig, section
     g = encoder.cfg.img_size // encoder.cfg.patch_size
     if g % pool:
         raise DataError(f"{section}.pool {pool} must divide the encoder's {g}x{g} patch grid")
-    tasks, n_t = cfg.split.stage1_tasks, len(latents.h_t)
+    n_t = len(latents.h_t)
 
     def episodes(ids):
         out = []
         for i in ids:
-            if not tasks or latents.tasks[i] in tasks:
-                t0, s0, fm = latents.pairs[i]
-                out += [(t0, len(fm), label(i, 0)), (n_t + s0, latents.source_length(i), label(i, 1))]
+            t0, s0, fm = latents.pairs[i]
+            out += [(t0, len(fm), label(i, 0)), (n_t + s0, latents.source_length(i), label(i, 1))]
         return out
 
-    train, val = episodes(latents.train), episodes(latents.val)
-    if not train:
-        raise DataError(f"no videos for {section}'s first phase: no training pair of split.stage1_tasks {list(tasks)}")
+    train_ids, val_ids = latents.task_ids(cfg.split.stage1_tasks, "split.stage1_tasks")
+    train, val = episodes(train_ids), episodes(val_ids)
     return torch.cat([pool_grid(latents.h_t, pool), pool_grid(latents.h_s, pool)]), train, val
 
 

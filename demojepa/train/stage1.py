@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from demojepa.config import DemoJepaConfig
-from demojepa.data import DataError, PairWindows
+from demojepa.data import PairWindows
 from demojepa.dreamer import DreamerPredictor
 from demojepa.encoder_io import load_encoder
 from demojepa.latents import PairLatents, pair_latents
@@ -30,13 +30,7 @@ def stage_windows(latents: PairLatents, tasks: tuple[str, ...], field: str, n: i
                   with_actions: bool = False) -> tuple[PairWindows, PairWindows | None]:
     """Training (perturbed) and validation (unperturbed) samples of the pairs whose task is in
     `tasks` (every task when empty); `field` names the config field in the error."""
-    def select(ids):
-        return [i for i in ids if not tasks or latents.tasks[i] in tasks]
-
-    train_ids, val_ids = select(latents.train), select(latents.val)
-    if not train_ids:
-        raise DataError(f"no training pairs: none of the pairs' tasks ({sorted(set(latents.tasks))}) is in "
-                        f"{field} {list(tasks)}")
+    train_ids, val_ids = latents.task_ids(tasks, field)
     return (latents.windows(train_ids, n, r, with_actions),
             latents.windows(val_ids, n, 0, with_actions) if val_ids else None)
 

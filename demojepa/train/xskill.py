@@ -59,7 +59,6 @@ def prepare_xskill(latents: PairLatents, encoder, cfg: DemoJepaConfig, run_dir: 
     if result.steps < result.total_steps:
         return None, result
     model = model.cpu().eval().requires_grad_(False)
-    tasks = cfg.split.stage1_tasks
-    result.val.update(agreement(model, latents, [i for i in latents.val if not tasks or latents.tasks[i] in tasks],
+    result.val.update(agreement(model, latents, latents.task_ids(cfg.split.stage1_tasks, "split.stage1_tasks")[1],
                                 c.pool))
     return XSkillAdapter(model, c, encoder.cfg, {"step": result.steps, "validation": result.val}), result
