@@ -3,6 +3,11 @@
 World frame, metres, degrees for angles. The default pose is a right-shoulder viewpoint in front of
 and to the right of the robot, looking down at the table so that the whole arm and the table are in
 view. It is the same for every arm (arms are placed so their bases coincide).
+
+One view cannot tell how far along its own ray a point is: moved 40 mm along the ray, the tool's
+picture barely changes (3 % of scale at 1.15 m), across it the tool moves 5 px. `twin_azimuth` adds a
+second view of the same camera from another heading, stacked below the first in the same frame, so
+that a displacement along one view's ray moves the tool across the other's.
 """
 
 from __future__ import annotations
@@ -25,6 +30,10 @@ class CameraSpec:
         elevation: angle below the horizon, deg (positive looks down).
         fovy: vertical field of view, deg.
         width, height: image size in pixels.
+        twin_azimuth: None (one view), or the heading of a second view (deg): the same look-at,
+            distance and elevation from this azimuth. The frame is then the two views stacked, this
+            camera's on top, each `width x height/2` px with half the vertical field of view
+            (`fovy/2`), so the frame keeps its size and about its pixels per degree (`views()`).
     """
 
     lookat: tuple[float, float, float] = (-0.2, 0.0, 1.02)
@@ -34,6 +43,7 @@ class CameraSpec:
     fovy: float = 45.0
     width: int = 128
     height: int = 128
+    twin_azimuth: float | None = None
 
     def __post_init__(self):
         for name in ("width", "height"):
@@ -44,6 +54,24 @@ class CameraSpec:
             raise ValueError(f"camera fovy must be in [1, 170] degrees, got {self.fovy}")
         if self.distance <= 0:
             raise ValueError(f"camera distance must be positive, got {self.distance}")
+        if self.twin_azimuth is not None and (self.height % 2 or self.height < 2 * MIN_SIZE):
+            raise ValueError(f"a twin camera stacks two views of height/2: height must be even and >= "
+                             f"{2 * MIN_SIZE}, got {self.height}")
+
+    def views(self) -> tuple["CameraSpec", ...]:
+        """The single views the frame is made of, top to bottom: `(self,)`, or with `twin_azimuth` this
+        camera and its twin, each `width x height/2` px with field of view `fovy/2`."""
+        if self.twin_azimuth is None:
+            return (self,)
+        half = replace(self, height=self.height // 2, fovy=self.fovy / 2, twin_azimuth=None)
+        return half, replace(half, azimuth=self.twin_azimuth)
+
+    def as_dict(self) -> dict:
+        """The fields, JSON-ready (`twin_azimuth` only when set: a one-view camera reads as before)."""
+        d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+        if d["twin_azimuth"] is None:
+            del d["twin_azimuth"]
+        return d
 
     def resized(self, width: int, height: int | None = None) -> "CameraSpec":
         return replace(self, width=width, height=height if height is not None else width)
@@ -62,6 +90,7 @@ class CameraSpec:
             lookat=tuple(float(v) for v in np.asarray(self.lookat) + 0.03 * u[:3]),
             distance=float(self.distance + 0.05 * u[3]),
             azimuth=float(self.azimuth + 3.0 * u[4]),
+            twin_azimuth=None if self.twin_azimuth is None else float(self.twin_azimuth + 3.0 * u[4]),
             elevation=float(self.elevation + 3.0 * u[5]),
         )
 
@@ -101,16 +130,21 @@ class CameraSpec:
         return T
 
     def to_attrs(self) -> dict:
-        """JSON-serialisable description for store attributes."""
-        return {
-            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()},
-            "intrinsics": self.intrinsics().tolist(),
-            "extrinsics_world_from_camera": self.extrinsics().tolist(),
+        """JSON-serialisable description for store attributes (a twin camera: the first view's
+        intrinsics and extrinsics, and each view's under `views`, top to bottom)."""
+        first = self.views()[0]
+        attrs = {
+            **self.as_dict(),
+            "intrinsics": first.intrinsics().tolist(),
+            "extrinsics_world_from_camera": first.extrinsics().tolist(),
             "convention": "MuJoCo camera axes (looks along -z, +y up); intrinsics in OpenCV pixels",
         }
+        if self.twin_azimuth is not None:
+            attrs["views"] = [v.to_attrs() for v in self.views()]
+        return attrs
 
     @classmethod
     def from_attrs(cls, attrs: dict) -> "CameraSpec":
         fields = {k: attrs[k] for k in ("lookat", "distance", "azimuth", "elevation", "fovy", "width", "height")}
         fields["lookat"] = tuple(fields["lookat"])
-        return cls(**fields)
+        return cls(**fields, twin_azimuth=attrs.get("twin_azimuth"))

@@ -124,11 +124,13 @@ class SceneCache:
         self._scenes[key] = build_scene(robot, get_task(task), variation)
         return self._scenes[key]
 
-    def renderer(self, scene: Scene, width: int, height: int) -> FrameRenderer:
-        key = (scene.robot.name, scene.task_name, scene.variation, width, height)
+    def renderer(self, scene: Scene, camera: CameraSpec) -> FrameRenderer:
+        """The scene's renderer of `camera`'s frames (one per view size, set up for its views)."""
+        view = camera.views()[0]
+        key = (scene.robot.name, scene.task_name, scene.variation, view.width, view.height)
         if key not in self._renderers:
-            self._renderers[key] = FrameRenderer(scene.model, scene.camera, width, height)
-        return self._renderers[key]
+            self._renderers[key] = FrameRenderer(scene.model, scene.camera, view.width, view.height)
+        return self._renderers[key].for_camera(camera)
 
 
 def reset_scene(sim: Sim, task, variation: int, seed: int, arm_q: np.ndarray | None = None) -> None:
@@ -242,7 +244,7 @@ def stage_scene(robot: str, task: str, variation: int, seed: int, camera: Camera
     reset_scene(sim, task_obj, variation, seed, arm_q)
     camera = camera.jittered(scene_rng(task, variation, seed, Stream.CAMERA_JITTER), camera_jitter)
     apply_camera(scene.model, sim.data, scene.camera, camera)
-    renderer = cache.renderer(scene, camera.width, camera.height) if render else None
+    renderer = cache.renderer(scene, camera) if render else None
     return StagedScene(task_obj, sim, camera, renderer)
 
 

@@ -82,7 +82,7 @@ class GenerateConfig(Config):
         return {
             "robot": self.robot,
             "fps": self.fps,
-            "camera": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.camera).items()},
+            "camera": self.camera.as_dict(),
             "camera_jitter": self.camera_jitter,
             "timing_random": self.timing_random,
             "format_version": FORMAT_VERSION,

@@ -15,19 +15,24 @@ from pipelines.scene import HIDDEN_GROUP
 
 
 def apply_camera(model: mujoco.MjModel, data: mujoco.MjData, camera_id: int, spec: CameraSpec) -> None:
-    """Move the scene camera to `spec`'s pose and field of view (and update its world pose)."""
-    model.cam_pos[camera_id] = spec.position()
-    model.cam_quat[camera_id] = spec.quat_wxyz()
-    model.cam_fovy[camera_id] = spec.fovy
+    """Move the scene camera to `spec`'s (first view's) pose and field of view (and update its world
+    pose). A twin camera's other view is applied by `FrameRenderer.render` of a renderer set up by
+    `FrameRenderer.for_camera`."""
+    view = spec.views()[0]
+    model.cam_pos[camera_id] = view.position()
+    model.cam_quat[camera_id] = view.quat_wxyz()
+    model.cam_fovy[camera_id] = view.fovy
     mujoco.mj_camlight(model, data)
 
 
 class FrameRenderer:
-    """Renders `(height, width, 3)` uint8 RGB frames from the scene camera."""
+    """Renders `(height, width, 3)` uint8 RGB frames from the scene camera (`width x height` is one
+    view's size: a twin camera's frame is `views` of them stacked, see `for_camera`)."""
 
     def __init__(self, model: mujoco.MjModel, camera_id: int, width: int, height: int, quality: bool = False):
         self.model = model
         self.camera_id = camera_id
+        self.views: tuple[CameraSpec, ...] = ()   # > 1 view: each drawn in turn (`for_camera`)
         self.renderer = mujoco.Renderer(model, height=height, width=width)
         # robosuite's collision geoms were moved to HIDDEN_GROUP by scene.py; everything else shows.
         self.option = mujoco.MjvOption()
@@ -39,9 +44,28 @@ class FrameRenderer:
                      mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG):
             flags[flag] = bool(quality)
 
+    def for_camera(self, camera: CameraSpec) -> "FrameRenderer":
+        """Set up for `camera`'s views (this renderer must be of one view's size); returns self."""
+        views = camera.views()
+        if (views[0].width, views[0].height) != (self.renderer.width, self.renderer.height):
+            raise ValueError(f"a {self.renderer.width}x{self.renderer.height} renderer cannot draw views of "
+                             f"{views[0].width}x{views[0].height}")
+        self.views = views if len(views) > 1 else ()
+        return self
+
     def render(self, data: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
-        self.renderer.update_scene(data, camera=self.camera_id, scene_option=self.option)
-        return self.renderer.render(out=out)
+        if not self.views:
+            self.renderer.update_scene(data, camera=self.camera_id, scene_option=self.option)
+            return self.renderer.render(out=out)
+        h = self.renderer.height
+        if out is None:
+            out = np.empty((h * len(self.views), self.renderer.width, 3), dtype=np.uint8)
+        for k, view in enumerate(self.views):   # each view's pose in turn; the first one's is left applied
+            apply_camera(self.model, data, self.camera_id, view)
+            self.renderer.update_scene(data, camera=self.camera_id, scene_option=self.option)
+            self.renderer.render(out=out[k * h:(k + 1) * h])
+        apply_camera(self.model, data, self.camera_id, self.views[0])
+        return out
 
     def close(self) -> None:
         """Free the GL context. EGL teardown can fail (e.g. after another context was released);

@@ -64,7 +64,7 @@ def render_store(
     """
     from dataclasses import replace
 
-    from pipelines.store import EpisodeStore
+    from pipelines.store import EpisodeStore, StoreError
 
     if size is not None:
         CameraSpec(width=size, height=size)   # a size the renderer refuses fails before the store opens
@@ -79,6 +79,9 @@ def render_store(
         if key is None:
             key = f"rgb_{cam.width}" if cam.height == cam.width else f"rgb_{cam.height}x{cam.width}"
         check_render_key(store, key)
+        if camera is None and len(cam.views()) > 1 and float(store.attrs.get("config", {}).get("camera_jitter", 0)):
+            raise StoreError("this store's twin camera was jittered per episode and its recorded pose is the "
+                             "first view's only: re-render it with --camera (the jitter is then dropped)")
         t0 = time.perf_counter()
         # the key's camera beside its pixels (`camera` stays the recorded frames'): a new key is claimed
         # before any pixel is written (a killed render leaves it claimed, and no array), a re-rendered
@@ -112,7 +115,7 @@ def _render_into(store, key: str, cam: CameraSpec, *, keep_jitter: bool, progres
             if keep_jitter and "camera_pose" in store.keys:  # each episode's recorded (jittered) pose
                 pose = store.frames("camera_pose", sl.start, sl.start + 1)[0]
                 scene.model.cam_pos[scene.camera], scene.model.cam_quat[scene.camera] = pose[:3], pose[3:7]
-            renderer = cache.renderer(scene, cam.width, cam.height)
+            renderer = cache.renderer(scene, cam)
             frames = np.empty((len(states), cam.height, cam.width, 3), dtype=np.uint8)
             for k, flat in enumerate(states):
                 sim.set_state(flat)

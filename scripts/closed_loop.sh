@@ -6,6 +6,7 @@
 #   bash scripts/closed_loop.sh OUT --base       the GPU twin: the `base` preset, same steps
 #   STOP_AFTER=stage0 bash scripts/closed_loop.sh   stop after a step (data, stage0, oracle, stage2)
 #   S0_STEPS=3000 bash scripts/closed_loop.sh OUT   stage 0's length (default 6000; a new OUT per value)
+#   DATA_CONFIG=configs/data/workspace_twin.yaml bash scripts/closed_loop.sh runs/tw   the twin-view camera
 #
 # Data: the Panda through the workspace camera (configs/data/workspace.yaml): DEMOS planner demos and
 # PLAY task-agnostic play episodes (noisy replays, reaches, pushes, grasp attempts) per task, in the
@@ -18,13 +19,14 @@
 source "$(dirname "$0")/recipe_env.sh" "$@"
 DEMOS="${DEMOS:-40}"
 PLAY="${PLAY:-25}"
-S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
+S0_STEPS="${S0_STEPS:-6000}"
+DATA_CONFIG="${DATA_CONFIG:-configs/data/workspace.yaml}"   # the camera (and arm): a new OUT per value   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
 STOP="${STOP_AFTER:-}"
 # CEM / loop settings of the closed-loop table (README "Closed loop"); the plan's state term needs the
 # world model's state probe (world_model.state_probe, on in tiny and base)
 PLAN=(--set plan.state_weight="${STATE_WEIGHT:-0}" --set imitate.hold_last=true)
 
-save "$R/generate.json" $B data generate -c configs/data/workspace.yaml --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
+save "$R/generate.json" $B data generate -c "$DATA_CONFIG" --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
     -t pick_and_lift -n "$DEMOS" --play "$PLAY" -w "$W" --json
 save "$R/retarget.json" $B data retarget --src sawyer --tgt panda --store "$R/panda.zarr" --out "$R/sawyer.zarr" --pairs "$R/pairs.zarr" \
     -w "$W" --json
