@@ -19,8 +19,8 @@
 source "$(dirname "$0")/recipe_env.sh" "$@"
 DEMOS="${DEMOS:-40}"
 PLAY="${PLAY:-25}"
-S0_STEPS="${S0_STEPS:-6000}"
-DATA_CONFIG="${DATA_CONFIG:-configs/data/workspace.yaml}"   # the camera (and arm): a new OUT per value   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
+S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
+DATA_CONFIG="${DATA_CONFIG:-configs/data/workspace.yaml}"   # the camera (and arm): a new OUT per value
 STOP="${STOP_AFTER:-}"
 # CEM / loop settings of the closed-loop table (README "Closed loop"); the plan's state term needs the
 # world model's state probe (world_model.state_probe, on in tiny and base)
