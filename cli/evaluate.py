@@ -216,3 +216,46 @@ def eval_merge_cmd(
     if as_json:
         return emit_json(result)
     out.print((out_dir / "results.md").read_text())
+
+
+@eval_app.command("views")
+def eval_views_cmd(
+    store: Path = typer.Option(..., "--store", help="An episode store of the arm (its demos' scenes and tool states)."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="A run holding an encoder (encoder, stage 0/1/2): "
+                                              "its latents; without it, --pixels."),
+    pixels: bool = typer.Option(False, "--pixels", help="Compare raw pixels instead of an encoder's latents."),
+    task: list[str] = typer.Option([], "--task", "-t", help="Tasks whose demos to use (repeatable; default all)."),
+    episodes: int = typer.Option(5, "--episodes", "-n", min=1, help="Demos per task."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+):
+    """What the frame sees of the tool's motion: near each demo's end the arm is moved 10 / 20 / 40 mm
+    along each camera view's ray, across it and up in its picture, and the frame's latents (or
+    pixels) are compared with the unmoved frame's (mean |.|). One view barely sees its own ray."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.evaluate.views import encoder_embed, pixel_embed, view_sensitivity
+    from pipelines.store import StoreError
+
+    if (checkpoint is None) == (not pixels):
+        fail("give exactly one of --checkpoint (an encoder's latents) and --pixels")
+    try:
+        if pixels:
+            embed = pixel_embed
+        else:
+            from demojepa.encoder_io import load_encoder
+
+            embed = encoder_embed(load_encoder(checkpoint)[0])
+        with progress_bars("view sensitivity") as bar:
+            job = bar.add_task("demos", total=None)
+            result = view_sensitivity(str(store), embed, tasks=list(task) or None, episodes=episodes,
+                                      progress=lambda d, n: bar.update(job, completed=d, total=n))
+    except (StoreError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(result)
+    for name, r in result["tasks"].items():
+        table = Table(f"{name}: direction", *(f"{o} mm" for o in r["change"][next(iter(r["change"]))]))
+        for d, row in r["change"].items():
+            table.add_row(d, *(f"{v:.4f}" for v in row.values()))
+        out.print(table)
+    for v, ratio in result["ray_over_across"].items():
+        out.print(f"{v}: moving along its ray changes the frame {ratio:.2f}x as much as moving across it")

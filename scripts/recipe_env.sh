@@ -8,7 +8,7 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 R="${1:-runs/cl}"
 PRESET=tiny
 [ "${2:-}" = "--base" ] && PRESET=base
-B=.venv/bin/djepa
+B="${DJEPA:-.venv/bin/djepa}"   # the CLI (e.g. ".venv/bin/python -m cli.app" to run a checkout other than the installed one)
 W="${WORKERS:-2}"
 C=(--config "$PRESET" --set data.val_fraction=0.25)
 SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")

@@ -42,3 +42,50 @@ def test_impossible_resolution_is_refused(bad):
 def test_fps_must_divide_control_rate(fps):
     with pytest.raises(ValueError, match="divide"):
         check_fps(fps)
+
+
+def test_twin_camera_stacks_its_two_views_in_one_frame():
+    """A twin camera's frame is its two views, each rendered alone, one above the other; its
+    description round-trips through store attributes, its jitter turns both views alike, and a
+    one-view camera reads as before (no `twin_azimuth` key: old stores keep their identity)."""
+    from pipelines.episode import SceneCache, stage_scene
+
+    cam = CameraSpec(width=64, height=64, twin_azimuth=40.0)
+    top, bottom = cam.views()
+    assert (top.height, top.fovy, bottom.azimuth) == (32, cam.fovy / 2, 40.0) and top.azimuth == cam.azimuth
+    assert CameraSpec.from_attrs(cam.to_attrs()) == cam and len(cam.to_attrs()["views"]) == 2
+    assert "twin_azimuth" not in CameraSpec().as_dict()
+    assert CameraSpec.from_attrs(CameraSpec().to_attrs()) == CameraSpec()
+    j = cam.jittered(np.random.default_rng(1), 1.0)
+    assert np.isclose(j.twin_azimuth - cam.twin_azimuth, j.azimuth - cam.azimuth)
+    with pytest.raises(ValueError, match="even"):
+        CameraSpec(width=64, height=63, twin_azimuth=40.0)
+
+    cache = SceneCache()
+    frame = stage_scene("panda", "reach", 0, 0, cam, cache=cache).renderer.render(
+        stage_scene("panda", "reach", 0, 0, cam, cache=cache).sim.data).copy()
+    assert frame.shape == (64, 64, 3)
+    for k, view in enumerate((top, bottom)):
+        staged = stage_scene("panda", "reach", 0, 0, view, cache=cache)
+        alone = staged.renderer.render(staged.sim.data)
+        assert np.abs(frame[32 * k:32 * (k + 1)].astype(int) - alone).mean() < 1.0
+    assert np.abs(frame[:32].astype(int) - frame[32:]).mean() > 5.0   # two different views
+
+
+def test_twin_view_sees_the_first_views_ray(tmp_path):
+    """Near a demo's end the tool moved 40 mm along the camera's ray changes one view's pixels about
+    half as much as moved across it (the depth a single view cannot see); the twin view, whose ray is
+    60 deg away, sees the same motion nearly as well as the motion across."""
+    from demojepa.evaluate.views import pixel_embed, view_sensitivity
+    from pipelines.generate import GenerateConfig, generate
+
+    one = CameraSpec(lookat=(-0.1, 0.0, 0.85), distance=1.15, azimuth=-40.0, elevation=40.0, width=64, height=64)
+    generate(GenerateConfig(robot="panda", tasks=["push_button"], episodes=1, camera=one), str(tmp_path / "p.zarr"))
+    single = view_sensitivity(str(tmp_path / "p.zarr"), pixel_embed, episodes=1, offsets_mm=(40.0,))
+    twin = view_sensitivity(str(tmp_path / "p.zarr"), pixel_embed, episodes=1, offsets_mm=(40.0,),
+                            camera=CameraSpec(**{**one.as_dict(), "lookat": one.lookat, "fovy": 52.0, "twin_azimuth": 40.0}))
+    moved = single["tasks"]["push_button"]["moved_mm"]
+    assert all(35 < m["40"] < 45 for m in moved.values())     # the arm really moved 40 mm each way
+    assert single["views"] == 1 and twin["views"] == 2
+    assert single["ray_over_across"]["v0"] < 0.6
+    assert twin["ray_over_across"]["v0"] > single["ray_over_across"]["v0"] + 0.15

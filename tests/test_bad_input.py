@@ -62,6 +62,9 @@ CASES = [
      "train one with `djepa train stage0`"),
     ("eval predictor --checkpoint {d}/nope --pairs {d}/pairs.zarr", "train one with `djepa train stage1`"),
     ("eval world-model --checkpoint {d}/nope --store {d}/panda.zarr", "train one with `djepa train stage0`"),
+    ("eval views --store {d}/panda.zarr", "exactly one of --checkpoint"),
+    ("eval views --store {d}/panda.zarr --pixels -t stack", "no demos of stack"),
+    ("eval views --store {d}/pairs.zarr --pixels", "no recorded camera and tool states"),
     # a trained encoder's architecture cannot be overridden (it was silently ignored)
     ("train stage0 --store {d}/panda.zarr --encoder {d}/enc --out {d}/out --set encoder.img_size=32 "
      "--set encoder.depth=2", "--set depth=2 (the encoder has 4)"),
