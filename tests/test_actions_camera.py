@@ -72,17 +72,17 @@ def test_twin_camera_stacks_its_two_views_in_one_frame():
     assert np.abs(frame[:32].astype(int) - frame[32:]).mean() > 5.0   # two different views
 
 
-def test_twin_view_sees_the_first_views_ray(tmp_path):
+def test_twin_view_sees_the_first_views_ray(paired_runs):
     """Near a demo's end the tool moved 40 mm along the camera's ray changes one view's pixels about
     half as much as moved across it (the depth a single view cannot see); the twin view, whose ray is
-    60 deg away, sees the same motion nearly as well as the motion across."""
+    60 deg away, sees the same motion nearly as well as the motion across (the same scenes, each
+    seen through both cameras)."""
     from demojepa.evaluate.views import pixel_embed, view_sensitivity
-    from pipelines.generate import GenerateConfig, generate
 
+    store = str(paired_runs[0] / "panda.zarr")
     one = CameraSpec(lookat=(-0.1, 0.0, 0.85), distance=1.15, azimuth=-40.0, elevation=40.0, width=64, height=64)
-    generate(GenerateConfig(robot="panda", tasks=["push_button"], episodes=1, camera=one), str(tmp_path / "p.zarr"))
-    single = view_sensitivity(str(tmp_path / "p.zarr"), pixel_embed, episodes=1, offsets_mm=(40.0,))
-    twin = view_sensitivity(str(tmp_path / "p.zarr"), pixel_embed, episodes=1, offsets_mm=(40.0,),
+    single = view_sensitivity(store, pixel_embed, tasks=["push_button"], episodes=1, offsets_mm=(40.0,), camera=one)
+    twin = view_sensitivity(store, pixel_embed, tasks=["push_button"], episodes=1, offsets_mm=(40.0,),
                             camera=CameraSpec(**{**one.as_dict(), "lookat": one.lookat, "fovy": 52.0, "twin_azimuth": 40.0}))
     moved = single["tasks"]["push_button"]["moved_mm"]
     assert all(35 < m["40"] < 45 for m in moved.values())     # the arm really moved 40 mm each way
