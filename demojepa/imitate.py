@@ -341,12 +341,15 @@ def _mean(xs: list[float]) -> float | None:
     return float(np.mean(xs)) if xs else None
 
 
-def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int) -> dict:
+def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int,
+             ray: np.ndarray | None = None) -> dict:
     """How closely the arm followed the paired target recording in space, a diagnostic independent
     of latents: per step, the tool position after it against the recording's at the frame of the goal
     planned toward (the goal of source index i before the step, i + Delta matched by
     `matched_target_frame`), in mm; and the last position against the recording's last frame, where
-    the demo ended (for `reach`: at the marker). `target_states` (T, 7) of the paired recording."""
+    the demo ended (for `reach`: at the marker). `target_states` (T, 7) of the paired recording.
+    With `ray` (the camera's unit ray, `CameraSpec.ray`) the final offset is also split along it
+    (signed, + toward the camera: what one view cannot see) and across it, mm."""
     if not log:
         return {"tcp_error_median_mm": None, "tcp_error_final_mm": None}
     target_states = np.asarray(target_states, dtype=np.float64)
@@ -355,8 +358,12 @@ def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarra
         j = matched_target_frame(frame_map, i_before + delta)
         errors.append(1e3 * float(np.linalg.norm(np.asarray(step.state[:3]) - target_states[j, :3])))
         i_before = step.i
-    final = 1e3 * float(np.linalg.norm(np.asarray(log[-1].state[:3]) - target_states[-1, :3]))
-    return {"tcp_error_median_mm": float(np.median(errors)), "tcp_error_final_mm": final}
+    offset = 1e3 * (np.asarray(log[-1].state[:3]) - target_states[-1, :3])
+    out = {"tcp_error_median_mm": float(np.median(errors)), "tcp_error_final_mm": float(np.linalg.norm(offset))}
+    if ray is not None:
+        along = float(offset @ ray)
+        out.update(tcp_final_along_ray_mm=along, tcp_final_across_ray_mm=float(np.linalg.norm(offset - along * ray)))
+    return out
 
 
 def step_limit(source_length: int, delta: int, cfg: ImitateConfig, walk: bool = True) -> int:

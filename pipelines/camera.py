@@ -100,6 +100,12 @@ class CameraSpec:
         offset = self.distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         return np.asarray(self.lookat, dtype=np.float64) + offset
 
+    def ray(self) -> np.ndarray:
+        """Unit vector from the look-at toward the (first view's) camera centre, world frame: the
+        direction a single view sees least (a point moved along it stays on the same pixel)."""
+        r = self.position() - np.asarray(self.lookat, dtype=np.float64)
+        return r / np.linalg.norm(r)
+
     def rotation(self) -> np.ndarray:
         """World-from-camera rotation (3x3), MuJoCo convention: camera looks along -z, +y is up."""
         forward = np.asarray(self.lookat) - self.position()

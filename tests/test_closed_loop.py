@@ -213,6 +213,11 @@ def test_tracking_measures_the_arm_against_the_recording_at_the_goal_planned_tow
              for k in range(3)]
     assert tracking(stuck, target, frame_map, delta)["tcp_error_median_mm"] == pytest.approx(5.0)
     assert tracking([], target, frame_map, delta) == {"tcp_error_median_mm": None, "tcp_error_final_mm": None}
+    # the final offset (10 mm short in -x) split along a camera ray at 45 deg in x-z and across it
+    ray = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)
+    split = tracking(log, target, frame_map, delta, ray=ray)
+    assert split["tcp_final_along_ray_mm"] == pytest.approx(-10.0 / np.sqrt(2))
+    assert split["tcp_final_across_ray_mm"] == pytest.approx(10.0 / np.sqrt(2))
 
 
 def test_an_evaluation_written_before_a_plan_field_existed_still_resumes():

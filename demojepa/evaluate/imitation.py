@@ -227,8 +227,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
     goals = spec.build(models, prompt)
     follows = follows_goals(job.method)
     t_attrs = pairs.target.attrs
-    arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]),
-                    camera=CameraSpec.from_attrs(t_attrs["camera"]),
+    camera = CameraSpec.from_attrs(t_attrs["camera"])
+    arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]), camera=camera,
                     camera_jitter=float(t_attrs.get("config", {}).get("camera_jitter", 0.0)),
                     cfg=cfg.imitate, cache=st["scenes"])
 
@@ -239,7 +239,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
     eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance)
     rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg, prompt), len(src), delta, cfg.imitate,
                       seed=ctx.seed + job.pair, epsilon=eps)
-    track = tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta)
+    track = tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta,
+                     ray=camera.ray())
     if not spec.goals:
         track["tcp_error_median_mm"] = None     # no goal planned toward: only the end against the recording's
     record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion, **track,

@@ -27,8 +27,7 @@ def view_directions(camera: CameraSpec) -> dict[str, np.ndarray]:
     `v<i>_across` (horizontal, perpendicular to the ray), `v<i>_up` (perpendicular to both, +z side)."""
     out = {}
     for i, view in enumerate(camera.views()):
-        ray = view.position() - np.asarray(view.lookat, dtype=np.float64)
-        ray /= np.linalg.norm(ray)
+        ray = view.ray()
         across = np.cross([0.0, 0.0, 1.0], ray)
         across /= np.linalg.norm(across)
         up = np.cross(ray, across)
