@@ -230,7 +230,8 @@ def eval_views_cmd(
 ):
     """What the frame sees of the tool's motion: near each demo's end the arm is moved 10 / 20 / 40 mm
     along each camera view's ray, across it and up in its picture, and the frame's latents (or
-    pixels) are compared with the unmoved frame's (mean |.|). One view sees a move along its own ray at about a third of a move across it."""
+    pixels) are compared with the unmoved frame's (mean |.|). One view sees a move along its own ray
+    at about a third of a move across it."""
     from demojepa.checkpoint import CheckpointError
     from demojepa.evaluate.views import encoder_embed, pixel_embed, view_sensitivity
     from pipelines.store import StoreError
