@@ -75,8 +75,13 @@ class TargetArm:
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """(rgb (H, W, 3) uint8, state (7,)) of the current moment."""
+        state = self.state()
+        return self.renderer.render(self.sim.data).copy(), state
+
+    def state(self) -> np.ndarray:
+        """The measured tool state (7,) of the current moment, without rendering a frame."""
         self.sim.refresh()
-        return self.renderer.render(self.sim.data).copy(), self.sim.state()
+        return self.sim.state()
 
     def success(self) -> bool:
         return bool(self.task.success(self.sim))

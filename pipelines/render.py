@@ -19,9 +19,12 @@ def apply_camera(model: mujoco.MjModel, data: mujoco.MjData, camera_id: int, spe
     pose). A twin camera's other view is applied by `FrameRenderer.render` of a renderer set up by
     `FrameRenderer.for_camera`."""
     view = spec.views()[0]
-    model.cam_pos[camera_id] = view.position()
-    model.cam_quat[camera_id] = view.quat_wxyz()
-    model.cam_fovy[camera_id] = view.fovy
+    _set_pose(model, data, camera_id, (view.position(), view.quat_wxyz(), view.fovy))
+
+
+def _set_pose(model: mujoco.MjModel, data: mujoco.MjData, camera_id: int, pose: tuple) -> None:
+    """The scene camera at `pose` = (position (3,), quaternion wxyz (4,), fovy deg)."""
+    model.cam_pos[camera_id], model.cam_quat[camera_id], model.cam_fovy[camera_id] = pose
     mujoco.mj_camlight(model, data)
 
 
@@ -32,7 +35,7 @@ class FrameRenderer:
     def __init__(self, model: mujoco.MjModel, camera_id: int, width: int, height: int, quality: bool = False):
         self.model = model
         self.camera_id = camera_id
-        self.views: tuple[CameraSpec, ...] = ()   # > 1 view: each drawn in turn (`for_camera`)
+        self._poses: list[tuple] = []   # > 1 view: each view's camera pose, drawn in turn (`for_camera`)
         self.renderer = mujoco.Renderer(model, height=height, width=width)
         # robosuite's collision geoms were moved to HIDDEN_GROUP by scene.py; everything else shows.
         self.option = mujoco.MjvOption()
@@ -50,21 +53,20 @@ class FrameRenderer:
         if (views[0].width, views[0].height) != (self.renderer.width, self.renderer.height):
             raise ValueError(f"a {self.renderer.width}x{self.renderer.height} renderer cannot draw views of "
                              f"{views[0].width}x{views[0].height}")
-        self.views = views if len(views) > 1 else ()
+        self._poses = [(v.position(), v.quat_wxyz(), v.fovy) for v in views] if len(views) > 1 else []
         return self
 
     def render(self, data: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
-        if not self.views:
+        if not self._poses:
             self.renderer.update_scene(data, camera=self.camera_id, scene_option=self.option)
             return self.renderer.render(out=out)
         h = self.renderer.height
         if out is None:
-            out = np.empty((h * len(self.views), self.renderer.width, 3), dtype=np.uint8)
-        for k, view in enumerate(self.views):   # each view's pose in turn; the first one's is left applied
-            apply_camera(self.model, data, self.camera_id, view)
+            out = np.empty((h * len(self._poses), self.renderer.width, 3), dtype=np.uint8)
+        for k in reversed(range(len(self._poses))):   # bottom view first: the first view's pose is left applied
+            _set_pose(self.model, data, self.camera_id, self._poses[k])
             self.renderer.update_scene(data, camera=self.camera_id, scene_option=self.option)
             self.renderer.render(out=out[k * h:(k + 1) * h])
-        apply_camera(self.model, data, self.camera_id, self.views[0])
         return out
 
     def close(self) -> None:

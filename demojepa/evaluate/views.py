@@ -128,7 +128,6 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
 def _servo(arm, target: np.ndarray, steps: int) -> None:
     """Move the tool toward `target` (m) in up to `steps` recorded-frame periods (translation only)."""
     for _ in range(steps):
-        _, s = arm.observe()
         a = np.zeros(7)
-        a[:3] = np.clip(target - s[:3], -0.05, 0.05)
+        a[:3] = np.clip(target - arm.state()[:3], -0.05, 0.05)
         arm.execute(a)
