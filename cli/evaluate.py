@@ -128,6 +128,11 @@ def eval_world_model_cmd(
                   f"{p['translation_error_mm_median']:.1f} mm from the recorded one (which moved "
                   f"{p['recorded_translation_mm_median']:.1f} mm, medians); plan scores below the recorded "
                   f"actions in {100 * p['fraction_plan_energy_below_recorded']:.0f} % of {p['windows']} windows")
+        if p.get("by_direction"):
+            table = Table("direction (camera view)", "planned - recorded, mm", "recorded motion, mm")
+            for name, d in p["by_direction"].items():
+                table.add_row(name, f"{d['error_mm_median']:.1f}", f"{d['recorded_mm_median']:.1f}")
+            out.print(table)
 
 
 @eval_app.command("imitate")

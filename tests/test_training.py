@@ -184,6 +184,12 @@ def test_cli_train_and_eval(store, tmp_path):
     plan = ev["planning_to_recorded_goals"]
     assert plan["windows"] == 4 and plan["horizon"] == 2 and plan["translation_error_mm_median"] >= 0
     assert 0 <= plan["fraction_plan_energy_below_recorded"] <= 1
+    # split along the store camera's ray, across it and up: components of each window's vector, so
+    # each direction's median is at most the norm's
+    assert set(plan["by_direction"]) == {"v0_ray", "v0_across", "v0_up"}
+    for d in plan["by_direction"].values():
+        assert 0 <= d["error_mm_median"] <= plan["translation_error_mm_median"] + 1e-6
+        assert 0 <= d["recorded_mm_median"] <= plan["recorded_translation_mm_median"] + 1e-6
     res = runner.invoke(app, ["train", "encoder", "--store", store, "--out", str(tmp_path / "e"),
                               "--set", "encoder.dept=3"])
     assert res.exit_code == 2 and "encoder.dept" in res.output and "unknown field" in res.output

@@ -16,7 +16,9 @@ episode of any other store):
 - **state probe** (world models with one): tool-position error (mm) of the probe on held-out frames.
 - **planning to recorded goals**: CEM (the `plan` config) with the recording's own frame H steps
   ahead as the goal: the planned H-step translation's distance (mm) from the recorded one, and how
-  often the plan scores below the recorded actions (the model preferring other actions).
+  often the plan scores below the recorded actions (the model preferring other actions); with the
+  store's camera, that error and the recorded motion split along each view's ray, across it and up
+  in its picture (`by_direction`: one view cannot see along its ray, `djepa eval views`).
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     device = device or torch.device("cpu")
     encoder, wm, meta = load_world_model(checkpoint, device)
     with EpisodeStore.open(store) as s:
-        robot = s.attrs.get("robot")
+        robot, camera = s.attrs.get("robot"), s.attrs.get("camera")
         n_eps = s.n_episodes
     if meta.get("robot") and robot != meta["robot"]:
         raise DataError(f"the world model was trained on a {meta['robot']} store; {store} is a {robot} store")
@@ -128,7 +130,8 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
 
         plan_cfg = plan_cfg or PlanConfig()
         # windows hold steps + 1 frames of one episode, so a goal H <= steps ahead stays inside it
-        planning = plan_to_recorded(wm, h, states, actions, rows, plan_cfg, plan_windows, rng, device) \
+        planning = plan_to_recorded(wm, h, states, actions, rows, plan_cfg, plan_windows, rng, device,
+                                    camera_directions(camera)) \
             if plan_windows and plan_cfg.horizon <= steps else None
     if progress:
         progress(2 * len(rows), 2 * len(rows))
@@ -161,26 +164,45 @@ def probe_errors(wm, h, states, device, batch: int = 256) -> dict:
             "position_error_mm_mean": float(xyz.mean()), "gripper_error_mean": float(grip.mean())}
 
 
-def plan_to_recorded(wm, h, states, actions, rows, plan_cfg, n: int, rng, device) -> dict:
+def camera_directions(camera: dict | None) -> dict[str, np.ndarray]:
+    """Each view's ray / across / up unit directions (world frame) of a store's recorded camera
+    attributes; none for a store without one (an imported dataset)."""
+    if not camera or "azimuth" not in camera:
+        return {}
+    from demojepa.evaluate.views import view_directions
+    from pipelines.camera import CameraSpec
+
+    return view_directions(CameraSpec.from_attrs(camera))
+
+
+def plan_to_recorded(wm, h, states, actions, rows, plan_cfg, n: int, rng, device,
+                     directions: dict[str, np.ndarray] | None = None) -> dict:
     """CEM with the recording's own frame H steps ahead as the goal, on `n` held-out windows: how far
     (mm) the planned translation over H steps is from the recorded one (against the recorded motion
     itself), and how often CEM's plan scores a lower energy than the recorded actions (the model
-    preferring other actions than the demonstration's)."""
+    preferring other actions than the demonstration's). With `directions` (unit vectors, world
+    frame: `camera_directions`), the median |error| and |recorded motion| along each of them."""
     from demojepa.cem import CEMPlanner
 
     H = plan_cfg.horizon
     pick = rows[np.sort(rng.choice(len(rows), size=min(n, len(rows)), replace=False))]
     planner = CEMPlanner(plan_cfg, wm, device)
-    errs, moved, lower = [], [], 0
+    errs, moved, lower, err_vec, rec_vec = [], [], 0, [], []
     for j, row in enumerate(pick):
         goal = h[row + H].to(device)
         res = planner.plan(h[row], states[row], goal, torch.Generator().manual_seed(j))
         rec = actions[row:row + H]
         e_rec = float(planner.energies(h[row], states[row], goal, rec[None])[0])
         lower += res.energy < e_rec
-        errs.append(1e3 * float((res.actions[:, :3].sum(0) - rec[:, :3].sum(0)).norm()))
-        moved.append(1e3 * float(rec[:, :3].sum(0).norm()))
+        err_vec.append(1e3 * (res.actions[:, :3].sum(0) - rec[:, :3].sum(0)).cpu().numpy())
+        rec_vec.append(1e3 * rec[:, :3].sum(0).cpu().numpy())
+        errs.append(float(np.linalg.norm(err_vec[-1])))
+        moved.append(float(np.linalg.norm(rec_vec[-1])))
+    err_vec, rec_vec = np.array(err_vec).reshape(-1, 3), np.array(rec_vec).reshape(-1, 3)
+    by_direction = {name: {"error_mm_median": float(np.median(np.abs(err_vec @ v))),
+                           "recorded_mm_median": float(np.median(np.abs(rec_vec @ v)))}
+                    for name, v in (directions or {}).items()}
     return {"windows": len(pick), "horizon": H, "translation_error_mm_median": float(np.median(errs)),
             "recorded_translation_mm_median": float(np.median(moved)),
             "error_over_motion": float(np.median(errs)) / max(float(np.median(moved)), 1e-9),
-            "fraction_plan_energy_below_recorded": lower / max(1, len(pick))}
+            "fraction_plan_energy_below_recorded": lower / max(1, len(pick)), "by_direction": by_direction}
