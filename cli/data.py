@@ -373,21 +373,33 @@ def data_align_eval(
 @data_app.command("render")
 def data_render(
     store: Path = typer.Argument(..., help="A .zarr episode store."),
-    size: int = typer.Option(256, min=16, max=2048, help="New image width and height (px)."),
+    size: Optional[int] = typer.Option(None, min=16, max=2048, help="New image width and height (px); default "
+                                       "256, or with --camera that camera's size."),
     fovy: Optional[float] = typer.Option(None, help="New vertical field of view (deg); default: the store's."),
+    camera: Optional[Path] = typer.Option(None, "--camera", help="A data config whose camera (pose, fov, views) "
+                                          "replaces the store's, e.g. configs/data/workspace_side.yaml; "
+                                          "per-episode jitter is then dropped."),
     key: Optional[str] = typer.Option(None, help="Destination key (default rgb_<size>)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
-    """Re-render a store's frames from the stored MuJoCo states at another resolution (no re-planning)."""
+    """Re-render a store's frames from the stored MuJoCo states at another resolution or through another
+    camera (no re-planning)."""
     from pipelines.rerender import render_store
     from pipelines.store import StoreError
 
     try:
+        spec = None
+        if camera is not None:
+            from pipelines.generate import load_config as load_data_config
+
+            spec = load_data_config(str(camera)).camera
+        elif size is None:
+            size = 256
         with progress_bars("rendering") as bar:
             job = bar.add_task("episodes", total=None)
-            result = render_store(str(store), size=size, fovy=fovy, key=key,
+            result = render_store(str(store), size=size, camera=spec, fovy=fovy, key=key,
                                   progress=lambda ev: bar.update(job, completed=ev["episode"], total=ev["episodes"]))
-    except (StoreError, ValueError) as e:
+    except (StoreError, ValueError, OSError) as e:
         fail(str(e))
     if as_json:
         return emit_json(result)

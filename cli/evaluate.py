@@ -231,12 +231,15 @@ def eval_views_cmd(
     pixels: bool = typer.Option(False, "--pixels", help="Compare raw pixels instead of an encoder's latents."),
     task: list[str] = typer.Option([], "--task", "-t", help="Tasks whose demos to use (repeatable; default all)."),
     episodes: int = typer.Option(5, "--episodes", "-n", min=1, help="Demos per task."),
+    camera: Optional[Path] = typer.Option(None, "--camera", help="A data config (its camera) to see the store's "
+                                          "scenes through instead of the store's own camera: compares cameras on "
+                                          "the same scenes (with --pixels; an encoder has seen its own camera only)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """What the frame sees of the tool's motion: near each demo's end the arm is moved 10 / 20 / 40 mm
-    along each camera view's ray, across it and up in its picture, and the frame's latents (or
-    pixels) are compared with the unmoved frame's (mean |.|). One view sees a move along its own ray
-    at about a third of a move across it."""
+    along each camera view's ray, across it, up in its picture and along the demo's remaining
+    approach, and the frame's latents (or pixels) are compared with the unmoved frame's (mean |.|).
+    One view sees a move along its own ray at about a third of a move across it."""
     from demojepa.checkpoint import CheckpointError
     from demojepa.evaluate.views import encoder_embed, pixel_embed, view_sensitivity
     from pipelines.store import StoreError
@@ -250,9 +253,14 @@ def eval_views_cmd(
             from demojepa.encoder_io import load_encoder
 
             embed = encoder_embed(load_encoder(checkpoint)[0])
+        spec = None
+        if camera is not None:
+            from pipelines.generate import load_config as load_data_config
+
+            spec = load_data_config(str(camera)).camera
         with progress_bars("view sensitivity") as bar:
             job = bar.add_task("demos", total=None)
-            result = view_sensitivity(str(store), embed, tasks=list(task) or None, episodes=episodes,
+            result = view_sensitivity(str(store), embed, tasks=list(task) or None, episodes=episodes, camera=spec,
                                       progress=lambda d, n: bar.update(job, completed=d, total=n))
     except (StoreError, CheckpointError, ValueError, OSError) as e:
         fail(str(e))
@@ -265,3 +273,5 @@ def eval_views_cmd(
         out.print(table)
     for v, ratio in result["ray_over_across"].items():
         out.print(f"{v}: moving along its ray changes the frame {ratio:.2f}x as much as moving across it")
+    out.print(f"moving along the demo's remaining approach changes it by {result['approach_change']:.4f} "
+              f"(median over tasks, {result['offsets_mm'][-1]:g} mm)")

@@ -86,6 +86,7 @@ def test_twin_view_sees_the_first_views_ray(paired_runs):
                             camera=CameraSpec(**{**one.as_dict(), "lookat": one.lookat, "fovy": 52.0, "twin_azimuth": 40.0}))
     moved = single["tasks"]["push_button"]["moved_mm"]
     assert all(35 < m["40"] < 45 for m in moved.values())     # the arm really moved 40 mm each way
+    assert set(moved) == {"v0_ray", "v0_across", "v0_up", "approach"} and single["approach_change"] > 0
     assert single["views"] == 1 and twin["views"] == 2
     assert single["ray_over_across"]["v0"] < 0.6
     assert twin["ray_over_across"]["v0"] > single["ray_over_across"]["v0"] + 0.15

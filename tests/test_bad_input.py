@@ -65,6 +65,8 @@ CASES = [
     ("eval views --store {d}/panda.zarr", "exactly one of --checkpoint"),
     ("eval views --store {d}/panda.zarr --pixels -t stack", "no demos of stack"),
     ("eval views --store {d}/pairs.zarr --pixels", "no recorded camera and tool states"),
+    ("eval views --store {d}/panda.zarr --pixels --camera {d}/nope.yaml", "nope.yaml' is no such file"),
+    ("data render {d}/panda.zarr --camera {d}/bad.yaml", "bad.yaml"),
     # a trained encoder's architecture cannot be overridden (it was silently ignored)
     ("train stage0 --store {d}/panda.zarr --encoder {d}/enc --out {d}/out --set encoder.img_size=32 "
      "--set encoder.depth=2", "--set depth=2 (the encoder has 4)"),

@@ -5,7 +5,9 @@ between frames' latents cannot steer what the latents do not see. This measures 
 in a store's demo scenes the target arm is driven along the recorded tool positions to a frame near
 the demo's end (`frames_from_end` before it: above the button, at the drawer, over the cube), then
 moved `offset` mm along each view's ray (from the look-at toward the camera), across it (horizontal)
-and up in its picture (perpendicular to both), and the frame's embedding is compared with the
+and up in its picture (perpendicular to both), and along the demo's own `approach` (from that frame
+to the demo's last tool position: the motion the planner still has to make, the same world direction
+whatever the camera, so cameras compare on it), and the frame's embedding is compared with the
 unmoved one's (mean |.|: the planner's `l1` distance). A view that sees its ray at a small fraction
 of "across" leaves the planner blind along that direction.
 
@@ -86,8 +88,9 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
         total, done = sum(len(eps) for _, eps in chosen), 0
         per_task = {}
         for task, eps in chosen:
-            rows = {name: {o: [] for o in offsets_mm} for name in dirs}
-            moved = {name: {o: [] for o in offsets_mm} for name in dirs}
+            names = [*dirs, "approach"]
+            rows = {name: {o: [] for o in offsets_mm} for name in names}
+            moved = {name: {o: [] for o in offsets_mm} for name in names}
             for ep in eps:
                 sl = store.episode_slice(ep)
                 S = store.frames("state", sl.start, sl.stop)
@@ -97,7 +100,9 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
                     _servo(arm, S[k, :3], steps=1)
                 rgb0, s0 = arm.observe()
                 z0, saved = embed(rgb0), arm.sim.get_state()
-                for name, v in dirs.items():
+                rest = S[-1, :3] - s0[:3]   # what is left of the demo's motion (a still end: straight up)
+                approach = rest / np.linalg.norm(rest) if np.linalg.norm(rest) > 1e-3 else np.array([0.0, 0.0, 1.0])
+                for name, v in {**dirs, "approach": approach}.items():
                     for o in offsets_mm:
                         arm.sim.set_state(saved)
                         _servo(arm, s0[:3] + o / 1000.0 * v, steps=3)
@@ -115,14 +120,15 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
     finally:
         store.close()
     top = f"{max(offsets_mm):g}"
-    ratios = {}
-    for i in range(len(camera.views())):
-        ray = np.median([r["change"][f"v{i}_ray"][top] for r in per_task.values()])
-        across = np.median([r["change"][f"v{i}_across"][top] for r in per_task.values()])
-        ratios[f"v{i}"] = float(ray / max(across, 1e-12))
-    return {"store": str(store_path), "views": len(camera.views()), "offsets_mm": list(offsets_mm),
-            "frames_from_end": frames_from_end, "directions": {k: v.round(4).tolist() for k, v in dirs.items()},
-            "tasks": per_task, "ray_over_across": ratios}
+
+    def median(name: str) -> float:
+        return float(np.median([r["change"][name][top] for r in per_task.values()]))
+
+    ratios = {f"v{i}": median(f"v{i}_ray") / max(median(f"v{i}_across"), 1e-12) for i in range(len(camera.views()))}
+    return {"store": str(store_path), "camera": camera.as_dict(), "views": len(camera.views()),
+            "offsets_mm": list(offsets_mm), "frames_from_end": frames_from_end,
+            "directions": {k: v.round(4).tolist() for k, v in dirs.items()}, "tasks": per_task,
+            "ray_over_across": ratios, "approach_change": median("approach")}
 
 
 def _servo(arm, target: np.ndarray, steps: int) -> None:
