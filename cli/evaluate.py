@@ -122,6 +122,9 @@ def eval_world_model_cmd(
         pr = result["state_probe"]
         out.print(f"state probe: tool position {pr['position_error_mm_median']:.1f} mm (median), gripper "
                   f"{pr['gripper_error_mean']:.3f} on {pr['frames']} held-out frames")
+    for task, g in result["gripper_sensitivity"]["tasks"].items():
+        out.print(f"{task}: where the gripper opens or closes, the recorded action beats itself with the gripper "
+                  f"held in {100 * g['fraction_recorded_lower']:.0f} % of {g['transitions']} transitions")
     p = result["planning_to_recorded_goals"]
     if p:
         out.print(f"CEM toward the recorded frame {p['horizon']} ahead: planned translation "

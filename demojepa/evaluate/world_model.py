@@ -14,6 +14,8 @@ episode of any other store):
   and among copies of itself moved `near_mm` (10 mm) in random directions (`near_action_rank`: can
   the energy tell a centimetre, the precision a push or grasp needs?).
 - **state probe** (world models with one): tool-position error (mm) of the probe on held-out frames.
+- **gripper sensitivity**: on held-out transitions where the gripper opens or closes, the recorded
+  action against itself with the gripper held: can the energy see a grasp?
 - **planning to recorded goals**: CEM (the `plan` config) with the recording's own frame H steps
   ahead as the goal: the planned H-step translation's distance (mm) from the recorded one, and how
   often the plan scores below the recorded actions (the model preferring other actions); with the
@@ -65,7 +67,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     encoder, wm, meta = load_world_model(checkpoint, device)
     with EpisodeStore.open(store) as s:
         robot, camera = s.attrs.get("robot"), s.attrs.get("camera")
-        n_eps = s.n_episodes
+        n_eps, tasks = s.n_episodes, [str(t) for t in s.meta_table()["task"]]
     if meta.get("robot") and robot != meta["robot"]:
         raise DataError(f"the world model was trained on a {meta['robot']} store; {store} is a {robot} store")
     held_out = "validation split" if is_training_store(store, meta) else "all episodes"
@@ -127,6 +129,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             if progress and j % 16 == 0:
                 progress(len(rows) + j, 2 * len(rows))
         probe = probe_errors(wm, h, states, device) if wm.state_probe is not None else None
+        gripper = gripper_sensitivity(wm, h, states, actions, offsets, [tasks[e] for e in episodes], device)
 
         plan_cfg = plan_cfg or PlanConfig()
         # windows hold steps + 1 frames of one episode, so a goal H <= steps ahead stays inside it
@@ -148,8 +151,34 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             "near_action_rank": {"offset_mm": near_mm, "candidates": 1 + random_actions,
                                  "fraction_rank_1": float(np.mean(np.array(near_ranks) == 1)),
                                  "median_rank": float(np.median(near_ranks))},
-            "state_probe": probe,
+            "state_probe": probe, "gripper_sensitivity": gripper,
             "planning_to_recorded_goals": planning, "world_model_step": meta.get("step")}
+
+
+def gripper_sensitivity(wm, h, states, actions, offsets, episode_tasks: list[str], device,
+                        min_change: float = 0.1) -> dict:
+    """Does the energy see the gripper? Every held-out transition whose recorded gripper changes by
+    more than `min_change` (closing fraction per frame): the recorded action's energy to the true
+    next frame against the same action with the gripper held (dgripper 0). Per task: how often the
+    recorded action is lower (0.5 = the energy cannot tell) and the median margin (held - recorded)."""
+    per_task: dict[str, list[float]] = {}
+    with torch.inference_mode():
+        for j, task in enumerate(episode_tasks):
+            rows = [t for t in range(int(offsets[j]), int(offsets[j + 1]) - 1) if abs(float(actions[t, 6])) > min_change]
+            if not rows:
+                continue
+            r = torch.as_tensor(rows)
+            rec = actions[r].to(device)
+            held = rec.clone()
+            held[:, 6] = 0.0
+            cand = torch.stack([rec, held], dim=1)[:, :, None]                  # (T, 2, 1, 7)
+            pred = torch.stack([wm.rollout(h[t].to(device), states[t].to(device), cand[i])[:, 0]
+                                for i, t in enumerate(rows)])                    # (T, 2, N, D)
+            e = (pred - h[r + 1].to(device)[:, None]).abs().mean(dim=(-2, -1))
+            per_task.setdefault(task, []).extend((e[:, 1] - e[:, 0]).cpu().tolist())
+    return {"min_change": min_change,
+            "tasks": {t: {"transitions": len(m), "fraction_recorded_lower": float(np.mean(np.array(m) > 0)),
+                          "median_margin": float(np.median(m))} for t, m in sorted(per_task.items())}}
 
 
 def probe_errors(wm, h, states, device, batch: int = 256) -> dict:
