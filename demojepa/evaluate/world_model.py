@@ -171,10 +171,10 @@ def gripper_sensitivity(wm, h, states, actions, offsets, episode_tasks: list[str
             rec = actions[r].to(device)
             held = rec.clone()
             held[:, 6] = 0.0
-            cand = torch.stack([rec, held], dim=1)[:, :, None]                  # (T, 2, 1, 7)
-            pred = torch.stack([wm.rollout(h[t].to(device), states[t].to(device), cand[i])[:, 0]
-                                for i, t in enumerate(rows)])                    # (T, 2, N, D)
-            e = (pred - h[r + 1].to(device)[:, None]).abs().mean(dim=(-2, -1))
+            cand = torch.stack([rec, held], dim=1).flatten(0, 1)[:, None]      # (2T, 1, 7): each recorded, then held
+            pred = wm.rollout(h[r].to(device).repeat_interleave(2, 0), states[r].to(device).repeat_interleave(2, 0),
+                              cand)[:, 0].unflatten(0, (len(rows), 2))          # (T, 2, N, D)
+            e = energy(pred, h[r + 1].to(device)[:, None])                      # (T, 2)
             per_task.setdefault(task, []).extend((e[:, 1] - e[:, 0]).cpu().tolist())
     return {"min_change": min_change,
             "tasks": {t: {"transitions": len(m), "fraction_recorded_lower": float(np.mean(np.array(m) > 0)),
