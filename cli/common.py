@@ -146,3 +146,16 @@ def square_camera(size: int):
         return CameraSpec(width=size, height=size)
     except ValueError as e:
         fail(str(e))
+
+
+def data_camera(path: Optional[Path]):
+    """The camera of a data config (`--camera configs/data/....yaml`), or None without one (a clear
+    error for a missing or invalid file)."""
+    if path is None:
+        return None
+    from pipelines.generate import load_config
+
+    try:
+        return load_config(str(path)).camera
+    except (ValueError, OSError) as e:
+        fail(str(e))

@@ -9,8 +9,8 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from cli.common import (check_ray, check_writable, emit_json, err, fail, out, parse_sets, progress_bars,
-                        square_camera, training_progress)
+from cli.common import (check_ray, check_writable, data_camera, emit_json, err, fail, out, parse_sets,
+                        progress_bars, square_camera, training_progress)
 
 data_app = typer.Typer(help="Make, inspect, render and view datasets (Zarr episode stores).", no_args_is_help=True)
 
@@ -388,12 +388,8 @@ def data_render(
     from pipelines.store import StoreError
 
     try:
-        spec = None
-        if camera is not None:
-            from pipelines.generate import load_config as load_data_config
-
-            spec = load_data_config(str(camera)).camera
-        elif size is None:
+        spec = data_camera(camera)
+        if spec is None and size is None:
             size = 256
         with progress_bars("rendering") as bar:
             job = bar.add_task("episodes", total=None)

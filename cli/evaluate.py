@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from cli.common import emit_json, fail, model_config, out, progress_bars
+from cli.common import data_camera, emit_json, fail, model_config, out, progress_bars
 
 eval_app = typer.Typer(help="Evaluate trained models: the world model and the Dreamer Predictor held out, "
                             "and closed-loop one-shot imitation in the simulator (`eval imitate`).",
@@ -256,11 +256,7 @@ def eval_views_cmd(
             from demojepa.encoder_io import load_encoder
 
             embed = encoder_embed(load_encoder(checkpoint)[0])
-        spec = None
-        if camera is not None:
-            from pipelines.generate import load_config as load_data_config
-
-            spec = load_data_config(str(camera)).camera
+        spec = data_camera(camera)
         with progress_bars("view sensitivity") as bar:
             job = bar.add_task("demos", total=None)
             result = view_sensitivity(str(store), embed, tasks=list(task) or None, episodes=episodes, camera=spec,
@@ -274,6 +270,8 @@ def eval_views_cmd(
         for d, row in r["change"].items():
             table.add_row(d, *(f"{v:.4f}" for v in row.values()))
         out.print(table)
+        share = ", ".join(f"{v} {100 * x:.0f} %" for v, x in r["last_third_along_ray"].items())
+        out.print(f"{name}: the demos' last third of motion lies along the ray by {share} (squared motion)")
     for v, ratio in result["ray_over_across"].items():
         out.print(f"{v}: moving along its ray changes the frame {ratio:.2f}x as much as moving across it")
     out.print(f"moving along the demo's remaining approach changes it by {result['approach_change']:.4f} "

@@ -72,6 +72,20 @@ def test_twin_camera_stacks_its_two_views_in_one_frame():
     assert np.abs(frame[:32].astype(int) - frame[32:]).mean() > 5.0   # two different views
 
 
+def test_ray_share_is_the_part_of_a_motion_along_each_views_ray():
+    """A vertical motion seen from 40 deg elevation lies sin^2(40 deg) along the ray, whatever the
+    azimuth; a horizontal motion across the ray, none of it; a twin reports both views."""
+    from demojepa.evaluate.views import ray_share
+
+    cam = CameraSpec(azimuth=-40.0, elevation=40.0)
+    down = np.tile([0.0, 0.0, -0.01], (5, 1))
+    assert ray_share(down, cam)["v0"] == pytest.approx(np.sin(np.radians(40.0)) ** 2)
+    across = np.cross([0.0, 0.0, 1.0], cam.ray())
+    assert ray_share(np.tile(0.01 * across, (3, 1)), cam)["v0"] == pytest.approx(0.0, abs=1e-12)
+    twin = ray_share(down, CameraSpec(azimuth=-40.0, elevation=40.0, twin_azimuth=40.0, width=64, height=64))
+    assert set(twin) == {"v0", "v1"} and twin["v1"] == pytest.approx(twin["v0"])
+
+
 def test_twin_view_sees_the_first_views_ray(paired_runs):
     """Near a demo's end the tool moved 40 mm along the camera's ray changes one view's pixels about
     half as much as moved across it (the depth a single view cannot see); the twin view, whose ray is
@@ -87,6 +101,7 @@ def test_twin_view_sees_the_first_views_ray(paired_runs):
     moved = single["tasks"]["push_button"]["moved_mm"]
     assert all(35 < m["40"] < 45 for m in moved.values())     # the arm really moved 40 mm each way
     assert set(moved) == {"v0_ray", "v0_across", "v0_up", "approach"} and single["approach_change"] > 0
+    assert 0 < single["tasks"]["push_button"]["last_third_along_ray"]["v0"] < 1
     assert single["views"] == 1 and twin["views"] == 2
     assert single["ray_over_across"]["v0"] < 0.6
     assert twin["ray_over_across"]["v0"] > single["ray_over_across"]["v0"] + 0.15

@@ -9,7 +9,9 @@ and up in its picture (perpendicular to both), and along the demo's own `approac
 to the demo's last tool position: the motion the planner still has to make, the same world direction
 whatever the camera, so cameras compare on it), and the frame's embedding is compared with the
 unmoved one's (mean |.|: the planner's `l1` distance). A view that sees its ray at a small fraction
-of "across" leaves the planner blind along that direction.
+of "across" leaves the planner blind along that direction. Per task it also reports how much of the
+demos' last-third tool motion lies along each view's ray (`last_third_along_ray`, from the recorded
+states: the share of the final centimetres the view is blind to).
 
 `embed` maps an RGB frame (H, W, 3) uint8 to an array: the encoder's latents (`encoder_embed`), or
 the pixels themselves (`pixel_embed`, no model). World frame, metres; the report in mm.
@@ -91,9 +93,12 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
             names = [*dirs, "approach"]
             rows = {name: {o: [] for o in offsets_mm} for name in names}
             moved = {name: {o: [] for o in offsets_mm} for name in names}
+            last_third = []   # the demos' recorded tool steps over their last third (m, world)
             for ep in eps:
                 sl = store.episode_slice(ep)
                 S = store.frames("state", sl.start, sl.stop)
+                steps = np.diff(S[:, :3], axis=0)
+                last_third.append(steps[len(steps) * 2 // 3:])
                 arm = TargetArm(attrs["robot"], task, int(meta["variation"][ep]), int(meta["seed"][ep]), fps=fps,
                                 camera=camera, camera_jitter=jitter, cfg=cfg, cache=cache)
                 for k in range(1, max(1, len(S) - frames_from_end)):
@@ -116,6 +121,7 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
                 "episodes": [int(e) for e in eps],
                 "change": {name: {f"{o:g}": float(np.median(r[o])) for o in offsets_mm} for name, r in rows.items()},
                 "moved_mm": {name: {f"{o:g}": float(np.median(m[o])) for o in offsets_mm} for name, m in moved.items()},
+                "last_third_along_ray": ray_share(np.concatenate(last_third), camera),
             }
     finally:
         store.close()
@@ -129,6 +135,13 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
             "offsets_mm": list(offsets_mm), "frames_from_end": frames_from_end,
             "directions": {k: v.round(4).tolist() for k, v in dirs.items()}, "tasks": per_task,
             "ray_over_across": ratios, "approach_change": median("approach")}
+
+
+def ray_share(steps: np.ndarray, camera: CameraSpec) -> dict[str, float]:
+    """Per view `v<i>`, the fraction of the tool steps' squared motion (n, 3) that lies along the
+    view's ray: the part of that motion the view cannot see (0 = all across it, 1 = all along it)."""
+    total = max(float((steps ** 2).sum()), 1e-18)
+    return {f"v{i}": float(((steps @ view.ray()) ** 2).sum()) / total for i, view in enumerate(camera.views())}
 
 
 def _servo(arm, target: np.ndarray, steps: int) -> None:
