@@ -68,7 +68,7 @@ def main() -> None:
     torch.manual_seed(0)
     cfg = load_config(args.config)
     enc = cfg.encoder
-    N, D = tokens_per_frame(enc), enc.embed_dim
+    N, D = tokens_per_frame(enc), enc.latent_dim
 
     wm = WorldModel(cfg.world_model, enc)
     predictor = DreamerPredictor(cfg.dreamer, enc)

@@ -21,7 +21,7 @@ from pydantic import ConfigDict, model_validator
 
 from pipelines.config import Config, ConfigError, load_config as _load
 
-__all__ = ["ConfigError", "DemoJepaConfig", "config_from_dict", "load_config", "with_new_defaults"]
+__all__ = ["ConfigError", "DemoJepaConfig", "load_config", "with_new_defaults"]
 
 PRESET_DIR = Path(__file__).resolve().parents[1] / "configs" / "model"
 PRESETS = ("tiny", "base", "paper")
@@ -34,9 +34,11 @@ class _Strict(Config):
 
 
 class EncoderConfig(_Strict):
-    """ViT video encoder `E` (V-JEPA 2 layout, 3-D RoPE attention). Frames are `img_size` px square."""
+    """ViT video encoder `E` (V-JEPA 2 layout, 3-D RoPE). A frame: `views` `img_size`-px squares stacked
+    top to bottom, each encoded alone; its latent tokens hold the views' patch tokens side by side."""
 
     img_size: int = 128
+    views: int = 1
     patch_size: int = 16
     tubelet: int = 2
     embed_dim: int = 96
@@ -50,14 +52,17 @@ class EncoderConfig(_Strict):
             raise ValueError(f"img_size ({self.img_size}) must be a multiple of patch_size ({self.patch_size})")
         if self.embed_dim % self.heads:
             raise ValueError(f"embed_dim ({self.embed_dim}) must be divisible by heads ({self.heads})")
-        if (self.embed_dim // self.heads) < 6:
-            raise ValueError("embed_dim / heads must be >= 6 (3-D RoPE needs two channels per axis)")
+        if (self.embed_dim // self.heads) < 6 or self.views < 1:
+            raise ValueError("need embed_dim / heads >= 6 (3-D RoPE: two channels per axis) and views >= 1")
         return self
 
     @property
-    def grid(self) -> int:
-        """Patches per side; a frame has `grid ** 2` tokens."""
+    def grid(self) -> int:          # patches per side of a view; a frame has grid ** 2 tokens
         return self.img_size // self.patch_size
+
+    @property
+    def latent_dim(self) -> int:    # channels of a frame's latent token: embed_dim per view
+        return self.embed_dim * self.views
 
 
 class OptimConfig(_Strict):
@@ -476,7 +481,6 @@ class DemoJepaConfig(_Strict):
         return self
 
 
-
 def with_new_defaults(recorded: dict) -> dict:
     """A recorded config (a run's metadata, an evaluation's run.json: sections keyed as in
     `DemoJepaConfig.to_dict()`, other keys kept) with the fields added since it was written filled in
@@ -489,10 +493,6 @@ def with_new_defaults(recorded: dict) -> dict:
                 **{k: fill(v, default.get(k)) for k, v in rec.items()}}
 
     return fill(recorded, DemoJepaConfig().to_dict())
-
-
-def config_from_dict(raw: dict, where: str = "config") -> DemoJepaConfig:
-    return DemoJepaConfig.from_dict(raw, where)
 
 
 def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> DemoJepaConfig:

@@ -48,7 +48,7 @@ class DreamerPredictor(nn.Module):
     def __init__(self, cfg: DreamerConfig, enc: EncoderConfig):
         super().__init__()
         self.cfg, self.enc_cfg, self.grid = cfg, enc, enc.grid
-        D = enc.embed_dim
+        D = enc.latent_dim
         self.embodiment_attn = CrossAttention(D, cfg.dim, cfg.heads)      # f_emb
         self.motion_attn = CrossAttention(D, cfg.dim, cfg.heads)          # f_mot
         self.target_embed = nn.Linear(D, cfg.dim)                         # z^t_k onto the same width

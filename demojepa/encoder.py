@@ -4,6 +4,11 @@ A clip (B, 3, T, H, W) becomes T / tubelet x (H / p) x (W / p) tokens of `embed_
 time-major. The world model and the planner encode *single frames*: `encode_frames` repeats each
 frame `tubelet` times (as V-JEPA 2-AC does), so `z_t = E(o_t)` has (H / p)^2 tokens per frame.
 Pixels are normalised with the ImageNet mean / std, as in V-JEPA.
+
+A frame of `encoder.views` > 1 views (a twin camera at full resolution: the views stacked top to
+bottom, each `img_size` px square) is that many images to the ViT (`split_views`), and its latents
+put each patch's tokens of all views side by side: (grid^2, views x embed_dim), so every later stage
+sees as many tokens per frame as one view gives, `latent_dim` channels each.
 """
 
 from __future__ import annotations
@@ -17,6 +22,12 @@ from demojepa.layers import Block, grid_positions, init_weights
 
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
+
+
+def split_views(rgb: torch.Tensor, views: int) -> torch.Tensor:
+    """uint8 frames (..., V x S, S, 3), V views stacked top to bottom -> (..., V, S, S, 3)."""
+    *lead, H, W, C = rgb.shape
+    return rgb.reshape(*lead, views, H // views, W, C)
 
 
 def to_video(rgb: torch.Tensor) -> torch.Tensor:
@@ -51,10 +62,14 @@ class VisionTransformer(nn.Module):
         return self.cfg.embed_dim
 
     def check_frames(self, H: int, W: int) -> None:
-        if (H, W) != (self.cfg.img_size, self.cfg.img_size):
-            raise ValueError(f"frames are {H}x{W} px but the encoder expects {self.cfg.img_size}x{self.cfg.img_size}; "
-                             f"re-render the store (`djepa data render --size {self.cfg.img_size}`) and use that key, "
-                             f"or set encoder.img_size")
+        S, V = self.cfg.img_size, self.cfg.views
+        if (H, W) == (V * S, S):
+            return
+        hint = (f"; frames of {H // W} stacked {W}-px views need encoder.views={H // W}"
+                if H % W == 0 and H // W > 1 and W == S else "")
+        expected = f"{S}x{S}" if V == 1 else f"{V * S}x{S} ({V} views of {S}x{S} stacked)"
+        raise ValueError(f"frames are {H}x{W} px but the encoder expects {expected}{hint}; re-render the store "
+                         f"(`djepa data render --size {S}`) and use that key, or set encoder.img_size / encoder.views")
 
     def forward(self, video: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
         """video (B, 3, T, H, W) -> tokens (B, N, D). `keep` (B, K) indices: encode only those tokens
@@ -79,12 +94,14 @@ class VisionTransformer(nn.Module):
         return F.layer_norm(z, (z.shape[-1],))
 
     def encode_frames(self, rgb: torch.Tensor) -> torch.Tensor:
-        """uint8 frames (B, T, H, W, 3) -> per-frame latents z (B, T, (H/p)^2, D), each frame encoded alone."""
+        """uint8 frames (B, T, H, W, 3) -> per-frame latents z (B, T, grid^2, latent_dim), each frame
+        (and each of its views) encoded alone."""
         B, T, H, W, _ = rgb.shape
         self.check_frames(H, W)
-        video = to_video(rgb.reshape(B * T, 1, H, W, 3)).repeat(1, 1, self.cfg.tubelet, 1, 1)
-        z = self(video)
-        return z.view(B, T, -1, z.shape[-1])
+        V, S = self.cfg.views, self.cfg.img_size
+        video = to_video(split_views(rgb, V).reshape(B * T * V, 1, S, S, 3)).repeat(1, 1, self.cfg.tubelet, 1, 1)
+        z = self(video)                                                  # (B T V, N, D)
+        return z.view(B, T, V, -1, z.shape[-1]).permute(0, 1, 3, 2, 4).flatten(3)
 
 
 def encode_in_batches(encoder: VisionTransformer, rgb, batch: int = 64, device="cpu",

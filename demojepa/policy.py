@@ -101,11 +101,11 @@ class DiffusionPolicy(nn.Module):
         if cfg.vision == "pixels":
             self.obs_in = PixelEncoder(d, enc.img_size // enc.patch_size, cfg.shift)
         else:
-            self.obs_in = nn.Linear(enc.embed_dim, d)
+            self.obs_in = nn.Linear(enc.latent_dim, d)
         self.obs_pos = nn.Parameter(torch.zeros(cfg.obs_frames * n, d))
         self.state_in = nn.Linear(ACTION_DIM, d)
         if cfg.goal:
-            self.goal_in = nn.Linear(enc.embed_dim, d)
+            self.goal_in = nn.Linear(enc.latent_dim, d)
             self.goal_pos = nn.Parameter(torch.zeros(n, d))
         if cfg.extra_tokens:
             self.extra_in = nn.Linear(cfg.extra_dim, d)

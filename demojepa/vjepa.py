@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from demojepa.config import EncoderConfig, PretrainConfig
-from demojepa.encoder import VisionTransformer, to_video
+from demojepa.encoder import VisionTransformer, split_views, to_video
 from demojepa.layers import Block, grid_positions, init_weights
 
 
@@ -98,6 +98,9 @@ class VJEPA(nn.Module):
         rgb = batch["rgb"]
         B, T, H, W, _ = rgb.shape
         self.encoder.check_frames(H, W)
+        if self.enc_cfg.views > 1:                     # each view its own clip
+            rgb = split_views(rgb, self.enc_cfg.views).permute(0, 2, 1, 3, 4, 5).flatten(0, 1)
+            B, H = B * self.enc_cfg.views, H // self.enc_cfg.views
         video = to_video(rgb)
         G, tt = H // self.enc_cfg.patch_size, self.enc_cfg.tubelet
         ctx_idx, tgt_idx = tube_masks(B, T // tt, G, self.cfg, g)

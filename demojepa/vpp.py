@@ -36,7 +36,7 @@ class LatentVideoModel(nn.Module):
     def __init__(self, cfg: VPPConfig, enc: EncoderConfig, tasks: list[str]):
         super().__init__()
         self.cfg, self.tasks = cfg, list(tasks)
-        d, p, D = cfg.dim, cfg.pool * cfg.pool, enc.embed_dim
+        d, p, D = cfg.dim, cfg.pool * cfg.pool, enc.latent_dim
         self.future_tokens = cfg.future * p
         self.task_emb = nn.Embedding(len(self.tasks) + 1, d)          # the last: a task it never trained on
         self.obs_in, self.fut_in = nn.Linear(D, d), nn.Linear(D, d)

@@ -102,12 +102,12 @@ class WorldModel(nn.Module):
         super().__init__()
         self.cfg, self.enc_cfg = cfg, enc
         self.grid = enc.grid
-        self.predictor_embed = nn.Linear(enc.embed_dim, cfg.dim)
+        self.predictor_embed = nn.Linear(enc.latent_dim, cfg.dim)
         self.action_encoder = nn.Linear(cfg.action_dim, cfg.dim)
         self.state_encoder = nn.Linear(cfg.state_dim + 3, cfg.dim)
         self.predictor_blocks = nn.ModuleList(Block(cfg.dim, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.depth))
         self.predictor_norm = nn.LayerNorm(cfg.dim, eps=1e-6)
-        self.predictor_proj = nn.Linear(cfg.dim, enc.embed_dim)
+        self.predictor_proj = nn.Linear(cfg.dim, enc.latent_dim)
         self.register_buffer("action_mean", torch.zeros(cfg.action_dim))
         self.register_buffer("action_std", torch.ones(cfg.action_dim))
         self.register_buffer("state_mean", torch.zeros(cfg.state_dim + 3))
@@ -115,7 +115,7 @@ class WorldModel(nn.Module):
         # raw-state statistics of the probed components (m, gripper fraction)
         self.register_buffer("probe_mean", torch.zeros(len(PROBE_DIMS)))
         self.register_buffer("probe_std", torch.ones(len(PROBE_DIMS)))
-        self.state_probe = StateProbe(self.grid ** 2, enc.embed_dim) if cfg.state_probe else None
+        self.state_probe = StateProbe(self.grid ** 2, enc.latent_dim) if cfg.state_probe else None
         init_weights(self)
         if cfg.residual:  # start as the copy-last predictor; learn the change
             nn.init.zeros_(self.predictor_proj.weight)

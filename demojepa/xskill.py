@@ -49,7 +49,7 @@ class SkillModel(nn.Module):
     def __init__(self, cfg: XSkillConfig, enc: EncoderConfig):
         super().__init__()
         self.cfg, d, p = cfg, cfg.dim, cfg.pool * cfg.pool
-        self.inp = nn.Linear(enc.embed_dim, d)
+        self.inp = nn.Linear(enc.latent_dim, d)
         self.pos = nn.Parameter(torch.randn(2 * p, d) * 0.02)
         self.cls = nn.Parameter(torch.randn(1, 1, d) * 0.02)
         self.blocks = nn.TransformerEncoder(_layer(d, cfg.heads, 0.0, False), cfg.depth, enable_nested_tensor=False)
@@ -88,7 +88,7 @@ class SkillAligner(nn.Module):
     def __init__(self, cfg: XSkillConfig, enc: EncoderConfig):
         super().__init__()
         d, p = cfg.dim, cfg.pool * cfg.pool
-        self.obs_in = nn.Linear(enc.embed_dim, d)
+        self.obs_in = nn.Linear(enc.latent_dim, d)
         self.snap_in = nn.Linear(cfg.skill_dim, d)
         self.pos = nn.Parameter(torch.randn(1 + p + cfg.snapshot, d) * 0.02)
         self.cls = nn.Parameter(torch.randn(1, 1, d) * 0.02)

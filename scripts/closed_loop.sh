@@ -7,6 +7,8 @@
 #   STOP_AFTER=stage0 bash scripts/closed_loop.sh   stop after a step (data, stage0, oracle, stage2)
 #   S0_STEPS=3000 bash scripts/closed_loop.sh OUT   stage 0's length (default 6000; a new OUT per value)
 #   DATA_CONFIG=configs/data/workspace_twin.yaml bash scripts/closed_loop.sh runs/tw   the twin-view camera
+#   DATA_CONFIG=configs/data/workspace_twin_full.yaml VIEWS=2 bash scripts/closed_loop.sh runs/tf   the twin
+#       at full resolution (each view 128 px, encoded alone: encoder.views)
 #
 # Data: the Panda through the workspace camera (configs/data/workspace.yaml): DEMOS planner demos and
 # PLAY task-agnostic play episodes (noisy replays, reaches, pushes, grasp attempts) per task, in the
@@ -21,6 +23,7 @@ DEMOS="${DEMOS:-40}"
 PLAY="${PLAY:-25}"
 S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
 DATA_CONFIG="${DATA_CONFIG:-configs/data/workspace.yaml}"   # the camera (and arm): a new OUT per value
+VIEWS="${VIEWS:-1}"            # views stacked in a frame, each encoded alone (encoder.views; later stages read it off the encoder)
 STOP="${STOP_AFTER:-}"
 # CEM / loop settings of the closed-loop table (README "Closed loop"); the plan's state term needs the
 # world model's state probe (world_model.state_probe, on in tiny and base)
@@ -32,7 +35,7 @@ save "$R/retarget.json" $B data retarget --src sawyer --tgt panda --store "$R/pa
     -w "$W" --json
 [ "$STOP" = data ] && exit 0
 
-save "$R/encoder.json" $B train encoder --store "$R/panda.zarr" --out "$R/enc" "${C[@]}" --set pretrain.optim.total=1000 --json
+save "$R/encoder.json" $B train encoder --store "$R/panda.zarr" --out "$R/enc" "${C[@]}" --set encoder.views="$VIEWS" --set pretrain.optim.total=1000 --json
 save "$R/stage0.json" $B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}" \
     --set stage0.optim.total="$S0_STEPS" --set run.ckpt_every=500 --json
 save "$R/eval_world_model.json" $B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json

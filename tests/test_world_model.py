@@ -143,6 +143,32 @@ def test_encoder_refuses_frames_of_another_size(cfg):
         enc.encode_frames(torch.zeros(1, 1, 128, 128, 3, dtype=torch.uint8))
 
 
+def test_stacked_views_are_encoded_alone_and_side_by_side_in_channels(cfg):
+    """A twin camera at full resolution: each 64-px view of a 128x64 frame is the one-view encoder's
+    image, its tokens the first / second half of each latent token's channels; the world model and
+    V-JEPA pretraining take such frames, and a one-view encoder names the setting they need."""
+    torch.manual_seed(0)
+    two = cfg.encoder.model_copy(update={"views": 2})
+    enc2 = VisionTransformer(two).eval()
+    enc1 = VisionTransformer(cfg.encoder).eval()
+    enc1.load_state_dict(enc2.state_dict())
+    rgb = torch.randint(0, 255, (2, 3, 128, 64, 3), dtype=torch.uint8)
+    z = enc2.encode_frames(rgb)
+    assert z.shape == (2, 3, 16, 2 * 48) and two.latent_dim == 96
+    assert torch.allclose(z[..., :48], enc1.encode_frames(rgb[:, :, :64]), atol=1e-5)
+    assert torch.allclose(z[..., 48:], enc1.encode_frames(rgb[:, :, 64:]), atol=1e-5)
+    assert not torch.allclose(z[..., :48], z[..., 48:])
+    wm = WorldModel(cfg.world_model, two)
+    h = enc2.latents(rgb)
+    out = wm(h, torch.zeros(2, 3, 7), torch.zeros(2, 3, 7))
+    assert out.shape == h.shape
+    loss, info = VJEPA(two, cfg.pretrain).loss({"rgb": torch.randint(0, 255, (2, 4, 128, 64, 3), dtype=torch.uint8)},
+                                               torch.Generator().manual_seed(0))
+    assert torch.isfinite(loss) and 0 < info["masked"] < 1
+    with pytest.raises(ValueError, match="encoder.views=2"):
+        enc1.encode_frames(rgb)
+
+
 def test_rope3d_rotates_each_axis_pair_by_its_position():
     """rope3d against the rotation written out pair by pair: channels (2j, 2j + 1) of axis block i
     turn by pos_i * 10000^(-j / (d / 2)); leftover channels pass through; norms are kept, and the

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from demojepa.config import DemoJepaConfig, SplitConfig, config_from_dict, with_new_defaults
+from demojepa.config import DemoJepaConfig, SplitConfig, with_new_defaults
 from demojepa.data import DataError
 from demojepa.evaluate.report import SUITES, summarise, write_reports
 from demojepa.imitate import METHODS, ImitationError, check_epsilon, demo_motion, step_limit
@@ -135,7 +135,7 @@ def predictor_delta_and_split(models: Models, cfg: DemoJepaConfig) -> tuple[int,
     ns = sorted({int(m["stage1"]["n"]) for m in metas})
     if len(ns) > 1:
         raise ImitationError(f"the predictors were trained with different n ({ns[0]} and {ns[1]})")
-    return ns[0], config_from_dict(metas[0]["config"]).split
+    return ns[0], DemoJepaConfig.from_dict(metas[0]["config"]).split
 
 
 def held_out_jobs(pairs, wm_meta: dict, split: SplitConfig, suites: tuple[str, ...], methods: list[str],
@@ -207,7 +207,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     if ctx.threads:
         torch.set_num_threads(ctx.threads)
     st = _worker_state(ctx)
-    cfg = config_from_dict(ctx.config)
+    cfg = DemoJepaConfig.from_dict(ctx.config)
     models, pairs = st["models"], st["pairs"]
     delta, _ = predictor_delta_and_split(models, cfg)
     encoder = models.encoder

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from demojepa.config import config_from_dict
+from demojepa.config import DemoJepaConfig
 from demojepa.latents import pair_latents, policy_windows
 from demojepa.runs import load_policy_run
 
@@ -32,7 +32,7 @@ def eval_policy(checkpoint: str | Path, pairs: str, *, samples: int = 256, seed:
     device = device or torch.device("cpu")
     encoder, loaded = load_policy_run(checkpoint, device)
     policy, meta, predictor = loaded.policy, loaded.meta, loaded.predictor
-    cfg = config_from_dict(meta["config"], f"{checkpoint} (its config)")
+    cfg = DemoJepaConfig.from_dict(meta["config"], f"{checkpoint} (its config)")
     latents = pair_latents(pairs, encoder, cfg, device, keep_frames=policy.cfg.vision == "pixels")
     train, val = policy_windows(latents, cfg, int(meta["stage1"]["n"]))
     adapter = loaded.adapter

@@ -22,7 +22,7 @@ import torch
 
 from torch.utils.data import default_collate
 
-from demojepa.config import config_from_dict
+from demojepa.config import DemoJepaConfig
 from demojepa.data import DataError
 from demojepa.evaluate.world_model import same_path
 from demojepa.latents import pair_latents
@@ -32,7 +32,7 @@ from demojepa.runs import load_dreamer
 def eval_predictor(checkpoint: str | Path, pairs: str, *, device: torch.device | None = None) -> dict:
     device = device or torch.device("cpu")
     encoder, predictor, meta = load_dreamer(checkpoint, device)
-    cfg = config_from_dict(meta["config"], f"{checkpoint} (its config)")
+    cfg = DemoJepaConfig.from_dict(meta["config"], f"{checkpoint} (its config)")
     latents = pair_latents(pairs, encoder, cfg, device)
     same = same_path(pairs, meta["pairs"])
     ids = meta["pairs_split"]["val"] if same else list(range(len(latents.pairs)))
