@@ -23,7 +23,7 @@ save "$R/xskill.json" $B train xskill --pairs "$R/pairs.zarr" --encoder "$R/s0" 
 save "$R/vpp.json" $B train vpp --pairs "$R/pairs.zarr" --encoder "$R/s0" --out "$R/vpp" "${C[@]}" "${SPLIT[@]}" \
     --set run.ckpt_every=250 --json
 save "$R/baselines.json" $B eval imitate --world-model "$R/s2" --pairs "$R/pairs.zarr" -o "$R/baselines" "${C[@]}" "${SPLIT[@]}" \
-    --set imitate.hold_last=true --dp "$R/dp" --demo-dp "$R/demo_dp" --xskill "$R/xskill" --vpp "$R/vpp" \
+    "${LOOP[@]}" --dp "$R/dp" --demo-dp "$R/demo_dp" --xskill "$R/xskill" --vpp "$R/vpp" \
     -m dp -m demo-dp -m xskill -m vpp -n 10 -w "$W" --json
 # one table with Demo-JEPA's methods on the same scenes (the recipe's OUT/imitate)
 [ -d "$R/imitate" ] && $B eval merge "$R/imitate" "$R/baselines" -o "$R/table" > /dev/null

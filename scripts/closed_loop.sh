@@ -6,6 +6,7 @@
 #   bash scripts/closed_loop.sh OUT --base       the GPU twin: the `base` preset, same steps
 #   STOP_AFTER=stage0 bash scripts/closed_loop.sh   stop after a step (data, stage0, oracle, stage2)
 #   S0_STEPS=3000 bash scripts/closed_loop.sh OUT   stage 0's length (default 6000; a new OUT per value)
+#   STEPS_FACTOR=2 bash scripts/closed_loop.sh OUT  the rollouts' step limit in demo lengths (default 3)
 #   DATA_CONFIG=configs/data/workspace_twin.yaml bash scripts/closed_loop.sh runs/tw   the twin-view camera
 #   DATA_CONFIG=configs/data/workspace_twin_full.yaml VIEWS=2 bash scripts/closed_loop.sh runs/tf   the twin
 #       at full resolution (each view 128 px, encoded alone: encoder.views)
@@ -27,7 +28,7 @@ VIEWS="${VIEWS:-1}"            # views stacked in a frame, each encoded alone (e
 STOP="${STOP_AFTER:-}"
 # CEM / loop settings of the closed-loop table (README "Closed loop"); the plan's state term needs the
 # world model's state probe (world_model.state_probe, on in tiny and base)
-PLAN=(--set plan.state_weight="${STATE_WEIGHT:-0}" --set imitate.hold_last=true)
+PLAN=(--set plan.state_weight="${STATE_WEIGHT:-0}" "${LOOP[@]}")
 
 save "$R/generate.json" $B data generate -c "$DATA_CONFIG" --out "$R/panda.zarr" -t reach -t push_button -t close_drawer \
     -t pick_and_lift -n "$DEMOS" --play "$PLAY" -w "$W" --json

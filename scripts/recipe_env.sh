@@ -12,6 +12,10 @@ B="${DJEPA:-.venv/bin/djepa}"   # the CLI (e.g. ".venv/bin/python -m cli.app" to
 W="${WORKERS:-2}"
 C=(--config "$PRESET" --set data.val_fraction=0.25)
 SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.stage2_tasks=[reach,push_button]")
+# the loop of every closed-loop evaluation (Demo-JEPA's methods and the baselines alike): at the demo's
+# end keep planning to the last goal until success or the step limit, STEPS_FACTOR x the demo's
+# length (3: the oracle 0.33 -> 0.42 over 2 on the same model and scenes, README "the step limit")
+LOOP=(--set imitate.hold_last=true --set imitate.max_steps_factor="${STEPS_FACTOR:-3}")
 mkdir -p "$R"
 # run a step, its --json summary to FILE only when it succeeds: a killed step leaves the previous
 # summary intact (the step itself resumes on the next run)
