@@ -371,6 +371,22 @@ def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarra
     return out
 
 
+def closest_approach(log: list[StepLog], objects: dict[str, np.ndarray]) -> dict:
+    """Where the tool came closest to each task object's starting position (m, world: the paired
+    recording's first `object_pose`, the same scene): the distance (mm), the step, and the gripper
+    fraction there (0 open, 1 closed). A grasp needs both at once, so this tells a failed grasp's
+    position (never near) from its timing (closed before arriving, still open when there)."""
+    if not log or not objects or any(len(s.state) < 7 for s in log):
+        return {}
+    tool = np.array([s.state[:3] for s in log], dtype=np.float64)
+    out = {}
+    for name, pos in objects.items():
+        d = 1e3 * np.linalg.norm(tool - np.asarray(pos, dtype=np.float64)[:3], axis=1)
+        k = int(d.argmin())
+        out[name] = {"mm": float(d[k]), "step": k, "gripper": float(log[k].state[6])}
+    return {"closest_approach": out}
+
+
 def step_limit(source_length: int, delta: int, cfg: ImitateConfig, walk: bool = True) -> int:
     """The rollout's step limit; an error when it cannot even walk through the demo once (every
     step advances i at most by one, and i must go from 0 to N - 1 - Delta), unless the method walks

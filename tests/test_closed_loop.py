@@ -220,6 +220,21 @@ def test_tracking_measures_the_arm_against_the_recording_at_the_goal_planned_tow
     assert split["tcp_final_across_ray_mm"] == pytest.approx(10.0 / np.sqrt(2))
 
 
+def test_closest_approach_tells_a_grasp_that_arrived_closed_from_one_that_never_arrived():
+    """Per object: the tool's smallest distance to its starting position, the step, and the gripper
+    there; an arm that passes 5 mm over the cube with the gripper already shut reads as such."""
+    from demojepa.imitate import StepLog, closest_approach
+
+    cube = np.array([0.1, 0.0, 0.02, 1, 0, 0, 0])
+    path = [[0.1, 0.0, 0.2], [0.1, 0.0, 0.025], [0.1, 0.0, 0.1]]          # down to 5 mm above it, up again
+    grip = [0.0, 1.0, 1.0]
+    log = [StepLog(k, 0, 0.1, [], [0.0] * 7, False, p + [0, 0, 0, g]) for k, (p, g) in enumerate(zip(path, grip))]
+    out = closest_approach(log, {"cube": cube, "far": cube + [0.3, 0, 0, 0, 0, 0, 0]})["closest_approach"]
+    assert out["cube"] == {"mm": pytest.approx(5.0), "step": 1, "gripper": 1.0}
+    assert out["far"]["mm"] == pytest.approx(1e3 * np.hypot(0.3, 0.005)) and out["far"]["step"] == 1
+    assert closest_approach([], {"cube": cube}) == {} and closest_approach(log, {}) == {}
+
+
 def test_an_evaluation_written_before_a_plan_field_existed_still_resumes():
     """run.json of an older version lacks fields added since (at their defaults): not a change of
     settings; a real change still is."""

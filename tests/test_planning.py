@@ -206,6 +206,10 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
         assert all(len(s["state"]) == 7 for s in r["log"])          # the arm's state after each step
         # tracking in mm (a tiny model's arm may wander far: up to 40 steps of 5 cm)
         assert 0 <= r["tcp_error_median_mm"] < 2100 and 0 <= r["tcp_error_final_mm"] < 2100
+        near = r["closest_approach"]                                 # to each task object, from the log
+        assert set(near) == {"button_base", "button"} and 0 <= near["button"]["mm"] < 2100
+        assert 0 <= near["button"]["step"] < r["steps"]
+        assert near["button"]["gripper"] == r["log"][near["button"]["step"]]["state"][6]
     planned = [r for r in recs if r["method"] != "random"]
     assert all(len(s["energies"]) == 2 for r in planned for s in r["log"])
     row = summary["per_task"]["push_button"]

@@ -200,8 +200,9 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import Prompt, TargetArm, demo_epsilon, imitate, make_actor, tracking
+    from demojepa.imitate import Prompt, TargetArm, closest_approach, demo_epsilon, imitate, make_actor, tracking
     from pipelines.camera import CameraSpec
+    from pipelines.tasks import get_task
 
     ctx, job = item
     if ctx.threads:
@@ -243,6 +244,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
                      ray=camera.ray())
     if not spec.goals:
         track["tcp_error_median_mm"] = None     # no goal planned toward: only the end against the recording's
+    start = pairs.target.frames("object_pose", ts.start, ts.start + 1)[0]      # (objects, 7) at the scene's start
+    track.update(closest_approach(rollout.log, dict(zip(get_task(job.task).objects, start))))
     record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion, **track,
               "follows_goals": follows, "log": [asdict(s) for s in rollout.log]}
     if job.video and rollout.frames:
