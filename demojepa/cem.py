@@ -25,6 +25,13 @@ when the measured closing fraction is below 0.25, else open), and the branch of 
 is returned -- a binary choice for the target arm's latched gripper, which averaging elites' dgripper
 rarely pushes past the latch threshold.
 
+With `gripper: absolute` (the paper's deploy code) CEM searches the gripper as an absolute closing
+target g_h in [0, 1] per step instead of a delta: its mean starts at the measured fraction s_t[6]
+("keep") with std `gripper_std` (1 in the paper), and each candidate's targets become the world
+model's deltas g_0 - s_t[6], g_1 - g_0, ... -- a close is one target near 1, which the elites'
+mean reaches without the deltas of a horizon cancelling. The returned plan is in deltas, as in
+the other modes (the loop's latch reads its first step).
+
 Bounds (`PlanConfig`): |dxyz| <= max_translation (the sequence is scaled down, direction kept),
 |drpy_j| <= max_rotation (or drpy = 0 with `freeze_rotation`), dgripper in `gripper_range`.
 """
@@ -104,8 +111,24 @@ class CEMPlanner:
         return torch.zeros(H, 7)
 
     def sample(self, M: torch.Tensor, S: torch.Tensor, n: int, generator: torch.Generator | None) -> torch.Tensor:
-        """n sequences (n, H, 7) from N(M, diag(S^2)), projected into the bounds."""
-        return project(M + S * torch.randn(n, *M.shape, generator=generator), self.cfg)
+        """n sequences (n, H, 7) from N(M, diag(S^2)), projected into the bounds (with `gripper:
+        absolute`, column 6 is the closing target, clipped to [0, 1])."""
+        out = project(M + S * torch.randn(n, *M.shape, generator=generator), self.cfg)
+        if self.cfg.gripper == "absolute":
+            out[..., 6] = out[..., 6].clamp(0.0, 1.0)
+        return out
+
+    def to_actions(self, params: torch.Tensor, s_t: torch.Tensor) -> torch.Tensor:
+        """CEM's search variables (..., H, 7) -> the world model's actions: with `gripper: absolute`
+        the closing targets g_h become deltas from the measured fraction s_t[6] (then from g_{h-1});
+        otherwise unchanged."""
+        if self.cfg.gripper != "absolute":
+            return params
+        g = params[..., 6].clamp(0.0, 1.0)
+        prev = torch.cat([s_t[6].reshape(1).to(g).expand(*g.shape[:-1], 1), g[..., :-1]], dim=-1)
+        actions = params.clone()
+        actions[..., 6] = (g - prev).clamp(*self.cfg.gripper_range)
+        return actions
 
     def random(self, generator: torch.Generator | None = None) -> PlanResult:
         """One sequence from the initial distribution, no world model: the random-action floor."""
@@ -134,7 +157,9 @@ class CEMPlanner:
         z_t, goal = z_t.to(self.device), goal.to(self.device)
         s_t = torch.as_tensor(s_t, dtype=torch.float32).to(self.device)
         M0, S0 = self.initial_mean(), self._init_std.expand(cfg.horizon, 7).clone()
-        if cfg.gripper == "search":
+        if cfg.gripper == "absolute":                      # the target starts at "keep": the measured fraction
+            M0[:, 6], S0[:, 6] = float(s_t[6]), cfg.gripper_std
+        if cfg.gripper in ("search", "absolute"):
             result = self._cem(z_t, s_t, goal, M0, S0, generator)
         else:
             toggle = cfg.gripper_toggle if float(s_t[6]) < 0.25 else -cfg.gripper_toggle
@@ -145,6 +170,9 @@ class CEMPlanner:
                 results.append(self._cem(z_t, s_t, goal, M0, S0, generator, fixed_gripper=fixed))
             result = min(results, key=lambda r: r.energy)
         self._previous = result.actions
+        if cfg.gripper == "absolute":
+            self._previous = self._previous.clone()
+            self._previous[:, 6] = 0.0                     # the next mean's targets restart at "keep"
         return result
 
     def _cem(self, z_t, s_t, goal, M, S, generator, fixed_gripper: torch.Tensor | None = None) -> PlanResult:
@@ -157,7 +185,7 @@ class CEMPlanner:
         history = []
         for _ in range(cfg.iterations):
             candidates = self.sample(M, S, cfg.samples, generator)
-            e = self.energies(z_t, s_t, goal, candidates)
+            e = self.energies(z_t, s_t, goal, self.to_actions(candidates, s_t))
             elite_idx = torch.topk(e, cfg.elites, largest=False).indices
             elites = candidates[elite_idx]
             M = cfg.momentum * M + (1 - cfg.momentum) * elites.mean(dim=0)
@@ -166,6 +194,6 @@ class CEMPlanner:
             if fixed_gripper is not None:
                 M[:, 6], S[:, 6] = fixed_gripper, 0.0
             history.append(float(e[elite_idx].mean()))
-        M = project(M, cfg)
+        M = self.to_actions(project(M, cfg), s_t)
         final = float(self.energies(z_t, s_t, goal, M[None])[0])
         return PlanResult(M, history, final, S)

@@ -231,12 +231,13 @@ class PlanConfig(_Strict):
     freeze_rotation: bool = True    # plan translation and gripper only (V-JEPA 2-AC)
     warm_start: bool = False        # start M from the previous plan shifted by one step (MPC), not from 0
     state_weight: float = 0.0       # + w x state_distance(s_{t+H}, probe(goal)): the proprioceptive term (0: the paper)
-    # "search": dgripper sampled with the rest (std init_std[6]); "branches": two CEM searches over the
-    # arm's motion, one keeping the gripper (dgripper 0), one toggling it at the first step (+-gripper_toggle:
-    # close if the measured closing fraction is below 0.25, else open), the lower final energy wins
-    # (the paper's deploy code's two-branch option, for the latched gripper's binary choice)
-    gripper: Literal["search", "branches"] = "search"
+    # the gripper (cem.py): "search" samples dgripper with the rest (std init_std[6]); "branches": two CEM
+    # searches over the motion, keep (dgripper 0) / toggle at the first step (+-gripper_toggle: close if
+    # the measured fraction is below 0.25, else open), lower energy wins; "absolute": a closing target in
+    # [0, 1] per step, from the measured fraction with std gripper_std (the paper's deploy code: both)
+    gripper: Literal["search", "branches", "absolute"] = "search"
     gripper_toggle: float = 0.5     # |dgripper| of the toggling branch (recorded closes: 0.5-0.8 in one frame)
+    gripper_std: float = 1.0        # "absolute": initial std of the closing target
 
     @model_validator(mode="after")
     def _check(self):
@@ -250,8 +251,8 @@ class PlanConfig(_Strict):
             raise ValueError("init_std, min_std, max_rotation must be >= 0 and max_translation > 0")
         if not self.gripper_range[0] <= 0 <= self.gripper_range[1]:
             raise ValueError("gripper_range must contain 0")
-        if self.state_weight < 0:
-            raise ValueError("state_weight must be >= 0")
+        if self.state_weight < 0 or self.gripper_std <= 0:
+            raise ValueError("state_weight must be >= 0 and gripper_std > 0")
         if self.gripper == "branches" and not 0 < self.gripper_toggle <= self.gripper_range[1]:
             raise ValueError(f"gripper_toggle must be in (0, gripper_range[1] = {self.gripper_range[1]}]")
         return self
@@ -276,10 +277,8 @@ class ImitateConfig(_Strict):
     def _check(self):
         if self.epsilon <= 0 or self.patience < 0 or self.max_steps < 0 or self.max_steps_factor <= 0:
             raise ValueError("need epsilon > 0, patience >= 0, max_steps >= 0, max_steps_factor > 0")
-        if self.epsilon_scale < 0:
-            raise ValueError("epsilon_scale must be >= 0 (0: use epsilon)")
-        if not 0 < self.grip_threshold < 1:
-            raise ValueError("grip_threshold must be in (0, 1)")
+        if self.epsilon_scale < 0 or not 0 < self.grip_threshold < 1:
+            raise ValueError("need epsilon_scale >= 0 (0: use epsilon) and grip_threshold in (0, 1)")
         return self
 
 

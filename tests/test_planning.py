@@ -68,6 +68,26 @@ def test_two_branch_gripper_picks_keep_or_toggle_by_energy_and_plans_the_motion(
         PlanConfig(gripper="branches", gripper_toggle=2.0)
 
 
+def test_absolute_gripper_searches_a_closing_target_and_returns_deltas():
+    """`gripper: absolute`: the gripper is searched as a target in [0, 1] from the measured fraction;
+    the plan (deltas, as in the other modes) closes, opens or keeps to reach the goal, and its
+    deltas never take the fraction outside [0, 1]."""
+    wm = LinearWorldModel(2)
+    z_t = torch.zeros(N_TOK, DIM)
+    cfg = PlanConfig(horizon=2, samples=200, elites=20, iterations=8, distance="l2", gripper="absolute")
+    move = torch.tensor([0.02, -0.01, 0.01, 0.0, 0.0, 0.0, 0.0])
+    for state_g, target in ((0.0, 1.0), (1.0, 0.0), (0.4, 0.4), (0.0, 0.6)):
+        goal = z_t + wm.effect(move + torch.tensor([0.0] * 6 + [target - state_g]))
+        s_t = torch.tensor([0.0] * 6 + [state_g])
+        res = CEMPlanner(cfg, wm).plan(z_t, s_t, goal, torch.Generator().manual_seed(0))
+        fractions = state_g + res.actions[:, 6].cumsum(0)
+        assert float(fractions[-1]) == pytest.approx(target, abs=0.03), res.actions
+        assert ((fractions >= -1e-6) & (fractions <= 1 + 1e-6)).all()
+        assert torch.allclose(res.actions.sum(0)[:3], move[:3], atol=3e-3), res.actions
+    with pytest.raises(ValueError, match="gripper_std"):
+        PlanConfig(gripper="absolute", gripper_std=0.0)
+
+
 def test_cem_respects_its_bounds_and_is_deterministic():
     wm = LinearWorldModel(1)
     z_t = torch.zeros(N_TOK, DIM)
