@@ -107,7 +107,7 @@ def data_inspect(
             if k in summary:
                 table.add_row(k, str(summary[k]))
         for t, v in summary["tasks"].items():
-            kinds = f" ({v['demo']} demo / {v['play']} play)" if v.get("play") else ""
+            kinds = f" ({v['demo']} demo / {v['play']} play, {v['play_lifted']} lifting an object)" if v.get("play") else ""
             table.add_row(f"task {t}", f"{v['episodes']} episodes{kinds}, success {v['success']:.0%}")
         out.print(table)
         for p in problems:

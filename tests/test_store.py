@@ -17,6 +17,7 @@ import pytest
 import zarr
 
 from pipelines.store import commit as store_commit
+from pipelines.store.episodes import LIFT_M
 from pipelines.store import (FORMAT, ORIENTATION, EpisodeStore, StoreError, StoreMismatchError,
                              scene_id, verify_store)
 
@@ -403,9 +404,24 @@ def test_summary(path):
     assert s["episodes"] == 4 and s["frames"] == st.n_frames and s["path"] == str(path)
     assert s["keys"] == sorted(make_episode(0)[0])
     # episodes 0, 2 are lift (both succeed); 1, 3 push (3 fails); no `kind` meta: all are demos
-    assert s["tasks"] == {"lift": {"episodes": 2, "success": 1.0, "demo": 2, "play": 0},
-                          "push": {"episodes": 2, "success": 0.5, "demo": 2, "play": 0}}
+    assert s["tasks"] == {"lift": {"episodes": 2, "success": 1.0, "demo": 2, "play": 0, "play_lifted": 0},
+                          "push": {"episodes": 2, "success": 0.5, "demo": 2, "play": 0, "play_lifted": 0}}
     json.dumps(s)
+
+
+def test_summary_counts_play_episodes_that_lift_an_object(path):
+    """`play_lifted`: play episodes in which one of the episode's own objects rises more than LIFT_M
+    above where it started; a demo's lift, a smaller rise and a padding row's do not count."""
+    st = EpisodeStore.create(path, ATTRS)
+    rises = [("play", 2, 0, 0.05), ("play", 2, 1, 0.02), ("play", 1, 1, 0.10), ("demo", 2, 0, 0.05), ("play", 2, 1, 0.04)]
+    for i, (kind, n_obj, obj, rise) in enumerate(rises):
+        data, meta = make_episode(i, length=6)
+        data["object_pose"][:] = 0.0
+        data["object_pose"][:, :, 2] = 0.8
+        data["object_pose"][3:, obj, 2] += rise
+        st.append_episode(data, {**meta, "task": "lift", "kind": kind, "n_objects": n_obj})
+    t = st.summary()["tasks"]["lift"]
+    assert LIFT_M == 0.03 and (t["play"], t["demo"], t["play_lifted"]) == (4, 1, 2)
 
 
 def test_write_array_adds_and_replaces(path):

@@ -25,6 +25,10 @@ from pipelines.store.layout import (KEY_RE, ORIENTATION, StoreError, StoreMismat
                                     open_node, open_root, package_versions, writable, zarr_exists)
 from pipelines.store.verify import missing_row_chunks, verify_store
 
+LIFT_M = 0.03
+"""An episode *lifts an object* when some task object's z (`object_pose`) rises more than this above
+where the episode found it (m): `summary`'s `play_lifted`, how many play episodes picked a thing up."""
+
 
 class EpisodeStore:
     """An episode store opened for reading (`mode="r"`) or appending (`mode="a"`).
@@ -301,16 +305,19 @@ class EpisodeStore:
 
     def summary(self) -> dict:
         """robot, fps, resolution [H, W] (if rgb), episodes, frames, keys, tasks
-        {task: {"episodes": n, "success": fraction, "demo": n, "play": n}}, path."""
+        {task: {"episodes": n, "success": fraction, "demo": n, "play": n, "play_lifted": n}}, path
+        (`play_lifted`: play episodes that lift an object, `LIFT_M`; 0 without `object_pose`)."""
         t = self.meta_table()
         tasks: dict[str, dict] = {}
         if self._n and "task" in t:
             succ = t.get("success", np.zeros(self._n, bool)).astype(bool)
             kinds = episode_kinds(t, self._n)
+            lifted = self._lifted(t, kinds == "play")
             for name in sorted(set(t["task"].tolist())):
                 m = t["task"] == name
                 tasks[name] = {"episodes": int(m.sum()), "success": float(succ[m].mean()),
-                               "demo": int((m & (kinds == "demo")).sum()), "play": int((m & (kinds == "play")).sum())}
+                               "demo": int((m & (kinds == "demo")).sum()), "play": int((m & (kinds == "play")).sum()),
+                               "play_lifted": int((m & lifted).sum())}
         out = {
             "path": self.path,
             "robot": self._attrs.get("robot"),
@@ -322,6 +329,18 @@ class EpisodeStore:
         }
         if "rgb" in self._data:
             out["resolution"] = [int(self._data["rgb"].shape[1]), int(self._data["rgb"].shape[2])]
+        return out
+
+    def _lifted(self, meta: dict, which: np.ndarray) -> np.ndarray:
+        """(n_episodes,) bool: episode i is in `which` and lifts one of its `n_objects` objects."""
+        out = np.zeros(self._n, bool)
+        if not which.any() or "object_pose" not in self._data:
+            return out
+        z = self._array("object_pose")[: self.n_frames, :, 2]
+        n_obj = meta.get("n_objects", np.full(self._n, z.shape[1]))
+        for i in np.flatnonzero(which):
+            ep = z[self.episode_slice(int(i)), : int(n_obj[i])]
+            out[i] = ep.size > 0 and bool((ep - ep[0] > LIFT_M).any())
         return out
 
     def verify(self, deep: bool = False) -> list[str]:
