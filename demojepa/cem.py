@@ -131,9 +131,10 @@ class CEMPlanner:
         return actions
 
     def random(self, generator: torch.Generator | None = None) -> PlanResult:
-        """One sequence from the initial distribution, no world model: the random-action floor."""
+        """One sequence from the initial distribution, no world model: the random-action floor (deltas
+        with std init_std, whatever the gripper mode)."""
         S = self._init_std.expand(self.cfg.horizon, 7)
-        return PlanResult(self.sample(torch.zeros(self.cfg.horizon, 7), S, 1, generator)[0], [], float("nan"), S)
+        return PlanResult(project(S * torch.randn(1, *S.shape, generator=generator), self.cfg)[0], [], float("nan"), S)
 
     @torch.inference_mode()
     def energies(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -157,7 +158,7 @@ class CEMPlanner:
         z_t, goal = z_t.to(self.device), goal.to(self.device)
         s_t = torch.as_tensor(s_t, dtype=torch.float32).to(self.device)
         M0, S0 = self.initial_mean(), self._init_std.expand(cfg.horizon, 7).clone()
-        if cfg.gripper == "absolute":                      # the target starts at "keep": the measured fraction
+        if cfg.gripper == "absolute":   # the targets start at "keep", the measured fraction (warm start or not)
             M0[:, 6], S0[:, 6] = float(s_t[6]), cfg.gripper_std
         if cfg.gripper in ("search", "absolute"):
             result = self._cem(z_t, s_t, goal, M0, S0, generator)
@@ -170,9 +171,6 @@ class CEMPlanner:
                 results.append(self._cem(z_t, s_t, goal, M0, S0, generator, fixed_gripper=fixed))
             result = min(results, key=lambda r: r.energy)
         self._previous = result.actions
-        if cfg.gripper == "absolute":
-            self._previous = self._previous.clone()
-            self._previous[:, 6] = 0.0                     # the next mean's targets restart at "keep"
         return result
 
     def _cem(self, z_t, s_t, goal, M, S, generator, fixed_gripper: torch.Tensor | None = None) -> PlanResult:
