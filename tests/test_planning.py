@@ -235,7 +235,11 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     row = summary["per_task"]["push_button"]
     assert set(row) >= {"suite", "demojepa", "oracle", "random"} and row["suite"] == "grounding"
     assert row["oracle"]["tcp_error_final_mm"] == recs[[r["method"] for r in recs].index("oracle")]["tcp_error_final_mm"]
-    assert "Tracking of the paired target recording" in (tmp_path / "ev" / "results.md").read_text()
+    nearest = min(recs[[r["method"] for r in recs].index("oracle")]["closest_approach"].values(), key=lambda c: c["mm"])
+    assert row["oracle"]["closest_mm"] == nearest["mm"] and row["oracle"]["closest_n"] == 1
+    assert row["oracle"]["shut_at_closest"] == int(nearest["gripper"] >= 0.25)
+    md = (tmp_path / "ev" / "results.md").read_text()
+    assert "Tracking of the paired target recording" in md and "Closest approach of the tool" in md
     for f in ("results.md", "results.csv", "results.json", "success.png"):
         assert (tmp_path / "ev" / f).stat().st_size > 0
     assert len(summary["videos"]) == 3

@@ -78,7 +78,22 @@ def _rate(rs: list[dict]) -> dict:
             "steps_mean": float(np.mean([r.get("steps", 0) for r in rs])),
             # the arm against the paired target recording (`imitate.tracking`), median over rollouts
             "tcp_error_median_mm": _median([r.get("tcp_error_median_mm") for r in rs]),
-            "tcp_error_final_mm": _median([r.get("tcp_error_final_mm") for r in rs])}
+            "tcp_error_final_mm": _median([r.get("tcp_error_final_mm") for r in rs]),
+            **_closest(rs)}
+
+
+SHUT = 0.25  # gripper closing fraction from which the closest-approach report calls the gripper shut
+
+
+def _closest(rs: list[dict]) -> dict:
+    """From each rollout's `closest_approach` (`imitate.closest_approach`), its nearest task object:
+    `closest_mm` the median distance (mm) over rollouts, `shut_at_closest` how many rollouts had the
+    gripper at least SHUT closed there; {} for rollouts without the field (a task without objects)."""
+    nearest = [min(r["closest_approach"].values(), key=lambda c: c["mm"]) for r in rs if r.get("closest_approach")]
+    if not nearest:
+        return {}
+    return {"closest_mm": float(np.median([c["mm"] for c in nearest])),
+            "shut_at_closest": int(sum(c["gripper"] >= SHUT for c in nearest)), "closest_n": len(nearest)}
 
 
 def _progress(r: dict) -> float | None:
@@ -132,7 +147,20 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
               "| task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 1)]
     for t, row in summary["per_task"].items():
         lines.append(f"| {t} | " + " | ".join(_mm(row.get(m)) for m in methods) + " |")
+    near = {t: row for t, row in summary["per_task"].items() if any("closest_mm" in row.get(m, {}) for m in methods)}
+    if near:
+        lines += ["", "Closest approach of the tool to a task object's starting position (`closest_approach` in "
+                  f"rollouts.jsonl), median mm over rollouts (rollouts whose gripper was at least {SHUT:.2f} shut there):",
+                  "", "| task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 1)]
+        for t, row in near.items():
+            lines.append(f"| {t} | " + " | ".join(_near(row.get(m)) for m in methods) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _near(r: dict | None) -> str:
+    if not r or "closest_mm" not in r:
+        return "-"
+    return f"{r['closest_mm']:.0f} ({r['shut_at_closest']}/{r['closest_n']} shut)"
 
 
 def _mm(r: dict | None) -> str:
