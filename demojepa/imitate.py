@@ -387,6 +387,29 @@ def closest_approach(log: list[StepLog], objects: dict[str, np.ndarray]) -> dict
     return {"closest_approach": out}
 
 
+SHUT = 0.25  # closing fraction from which a gripper counts as shut (a grasp of the cube stops at about 0.5)
+
+
+def first_shut(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int) -> dict:
+    """When the gripper first shut (fraction >= SHUT after a step), against the paired recording:
+    the step, the recording frame of the goal it planned toward then (as in `tracking`), and the
+    recording's own first shut frame; `early` when the goal's frame was still before it -- the
+    gripper closed while the goal showed it open. {} when the gripper never shut, or the recording
+    never does (nothing to time)."""
+    target_states = np.asarray(target_states, dtype=np.float64)
+    shut_rec = np.flatnonzero(target_states[:, 6] >= SHUT) if len(target_states) else []
+    if not log or len(shut_rec) == 0:
+        return {}
+    i_before = 0
+    for k, step in enumerate(log):
+        if len(step.state) >= 7 and step.state[6] >= SHUT:
+            j = matched_target_frame(frame_map, i_before + delta)
+            return {"first_shut": {"step": k, "goal_frame": j, "recording_frame": int(shut_rec[0]),
+                                   "early": bool(j < shut_rec[0])}}
+        i_before = step.i
+    return {}
+
+
 def step_limit(source_length: int, delta: int, cfg: ImitateConfig, walk: bool = True) -> int:
     """The rollout's step limit; an error when it cannot even walk through the demo once (every
     step advances i at most by one, and i must go from 0 to N - 1 - Delta), unless the method walks

@@ -235,6 +235,25 @@ def test_closest_approach_tells_a_grasp_that_arrived_closed_from_one_that_never_
     assert closest_approach([], {"cube": cube}) == {} and closest_approach(log, {}) == {}
 
 
+def test_first_shut_times_the_gripper_against_the_recording():
+    """The first step whose gripper is shut, the recording frame of the goal planned toward then, and
+    the recording's own first shut frame: a gripper that closes while the goal still shows it open
+    is `early`; one that never shuts, or a recording that never does, gives nothing."""
+    from demojepa.imitate import StepLog, first_shut
+
+    rec = np.zeros((10, 7))
+    rec[6:, 6] = 0.5                                         # the recording grasps at frame 6
+    frame_map, delta = np.arange(10), 2
+    def log(grips, idx):                                     # idx: the goal index i after each step
+        return [StepLog(k, i, 0.1, [], [0.0] * 7, False, [0.0] * 6 + [g]) for k, (g, i) in enumerate(zip(grips, idx))]
+    early = first_shut(log([0.0, 0.0, 1.0, 1.0], [1, 2, 3, 4]), rec, frame_map, delta)["first_shut"]
+    assert early == {"step": 2, "goal_frame": 4, "recording_frame": 6, "early": True}    # planned toward i 2 + 2
+    late = first_shut(log([0.0, 0.0, 0.0, 0.3], [2, 3, 4, 5]), rec, frame_map, delta)["first_shut"]
+    assert late["step"] == 3 and late["goal_frame"] == 6 and not late["early"]
+    assert first_shut(log([0.0, 0.2], [1, 2]), rec, frame_map, delta) == {}
+    assert first_shut(log([1.0], [1]), np.zeros((10, 7)), frame_map, delta) == {}
+
+
 def test_an_evaluation_written_before_a_plan_field_existed_still_resumes():
     """run.json of an older version lacks fields added since (at their defaults): not a change of
     settings; a real change still is."""

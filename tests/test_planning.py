@@ -238,6 +238,7 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     nearest = min(recs[[r["method"] for r in recs].index("oracle")]["closest_approach"].values(), key=lambda c: c["mm"])
     assert row["oracle"]["closest_mm"] == nearest["mm"] and row["oracle"]["closest_n"] == 1
     assert row["oracle"]["shut_at_closest"] == int(nearest["gripper"] >= 0.25)
+    assert row["oracle"]["shut_early"] == sum(r.get("first_shut", {}).get("early", False) for r in recs if r["method"] == "oracle")
     md = (tmp_path / "ev" / "results.md").read_text()
     assert "Tracking of the paired target recording" in md and "Closest approach of the tool" in md
     for f in ("results.md", "results.csv", "results.json", "success.png"):

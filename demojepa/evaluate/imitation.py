@@ -200,7 +200,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import Prompt, TargetArm, closest_approach, demo_epsilon, imitate, make_actor, tracking
+    from demojepa.imitate import (Prompt, TargetArm, closest_approach, demo_epsilon, first_shut, imitate, make_actor,
+                                  tracking)
     from pipelines.camera import CameraSpec
     from pipelines.tasks import get_task
 
@@ -240,12 +241,14 @@ def run_job(item: tuple[Context, Job]) -> dict:
     eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance)
     rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg, prompt), len(src), delta, cfg.imitate,
                       seed=ctx.seed + job.pair, epsilon=eps)
-    track = tracking(rollout.log, pairs.target.frames("state", ts.start, ts.stop), pair["frame_map"], delta,
+    target_states = pairs.target.frames("state", ts.start, ts.stop)           # the paired recording's (T, 7)
+    track = tracking(rollout.log, target_states, pair["frame_map"], delta,
                      ray=camera.ray())
     if not spec.goals:
         track["tcp_error_median_mm"] = None     # no goal planned toward: only the end against the recording's
     start = pairs.target.frames("object_pose", ts.start, ts.start + 1)[0]      # (objects, 7) at the scene's start
     track.update(closest_approach(rollout.log, dict(zip(get_task(job.task).objects, start))))
+    track.update(first_shut(rollout.log, target_states, pair["frame_map"], delta))
     record = {**asdict(job), **rollout.summary(), "epsilon": eps, "demo_motion": motion, **track,
               "follows_goals": follows, "log": [asdict(s) for s in rollout.log]}
     if job.video and rollout.frames:

@@ -82,18 +82,20 @@ def _rate(rs: list[dict]) -> dict:
             **_closest(rs)}
 
 
-SHUT = 0.25  # gripper closing fraction from which the closest-approach report calls the gripper shut
-
-
 def _closest(rs: list[dict]) -> dict:
     """From each rollout's `closest_approach` (`imitate.closest_approach`), its nearest task object:
     `closest_mm` the median distance (mm) over rollouts, `shut_at_closest` how many rollouts had the
-    gripper at least SHUT closed there; {} for rollouts without the field (a task without objects)."""
+    gripper shut (`imitate.SHUT`) there; and from `first_shut`, `shut_early` how many shut it while
+    the goal's recording frame still showed it open; {} for rollouts without the field (a task
+    without objects)."""
+    from demojepa.imitate import SHUT
+
     nearest = [min(r["closest_approach"].values(), key=lambda c: c["mm"]) for r in rs if r.get("closest_approach")]
     if not nearest:
         return {}
     return {"closest_mm": float(np.median([c["mm"] for c in nearest])),
-            "shut_at_closest": int(sum(c["gripper"] >= SHUT for c in nearest)), "closest_n": len(nearest)}
+            "shut_at_closest": int(sum(c["gripper"] >= SHUT for c in nearest)), "closest_n": len(nearest),
+            "shut_early": int(sum(r.get("first_shut", {}).get("early", False) for r in rs))}
 
 
 def _progress(r: dict) -> float | None:
@@ -150,7 +152,8 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
     near = {t: row for t, row in summary["per_task"].items() if any("closest_mm" in row.get(m, {}) for m in methods)}
     if near:
         lines += ["", "Closest approach of the tool to a task object's starting position (`closest_approach` in "
-                  f"rollouts.jsonl), median mm over rollouts (rollouts whose gripper was at least {SHUT:.2f} shut there):",
+                  "rollouts.jsonl), median mm over rollouts (rollouts whose gripper was shut there; rollouts whose "
+                  "gripper shut while the goal's recording frame still showed it open, `first_shut`):",
                   "", "| task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 1)]
         for t, row in near.items():
             lines.append(f"| {t} | " + " | ".join(_near(row.get(m)) for m in methods) + " |")
@@ -160,7 +163,7 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
 def _near(r: dict | None) -> str:
     if not r or "closest_mm" not in r:
         return "-"
-    return f"{r['closest_mm']:.0f} ({r['shut_at_closest']}/{r['closest_n']} shut)"
+    return f"{r['closest_mm']:.0f} ({r['shut_at_closest']}/{r['closest_n']} shut there; {r['shut_early']} early)"
 
 
 def _mm(r: dict | None) -> str:
