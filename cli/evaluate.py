@@ -242,7 +242,8 @@ def eval_views_cmd(
     """What the frame sees of the tool's motion: near each demo's end the arm is moved 10 / 20 / 40 mm
     along each camera view's ray, across it, up in its picture and along the demo's remaining
     approach, and the frame's latents (or pixels) are compared with the unmoved frame's (mean |.|).
-    One view sees a move along its own ray at about a third of a move across it."""
+    One view sees a move along its own ray at about a third of a move across it. The gripper too: toggled
+    in place at the frame before each demo first shuts it (at the cube, for a grasp)."""
     from demojepa.checkpoint import CheckpointError
     from demojepa.evaluate.views import encoder_embed, pixel_embed, view_sensitivity
     from pipelines.store import StoreError
@@ -272,7 +273,12 @@ def eval_views_cmd(
         out.print(table)
         share = ", ".join(f"{v} {100 * x:.0f} %" for v, x in r["last_third_along_ray"].items())
         out.print(f"{name}: the demos' last third of motion lies along the ray by {share} (squared motion)")
+        g = r["gripper"]
+        out.print(f"{name}: toggling the gripper in place before the demo first shuts it changes the frame by "
+                  f"{g['toggle']:.4f} (held as long: {g['hold']:.4f})")
     for v, ratio in result["ray_over_across"].items():
         out.print(f"{v}: moving along its ray changes the frame {ratio:.2f}x as much as moving across it")
     out.print(f"moving along the demo's remaining approach changes it by {result['approach_change']:.4f} "
               f"(median over tasks, {result['offsets_mm'][-1]:g} mm)")
+    out.print(f"toggling the gripper changes it {result['gripper_over_across']:.3f}x as much as moving "
+              f"{result['offsets_mm'][-1]:g} mm across the first view's ray (median over tasks)")

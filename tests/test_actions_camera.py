@@ -103,5 +103,8 @@ def test_twin_view_sees_the_first_views_ray(paired_runs):
     assert set(moved) == {"v0_ray", "v0_across", "v0_up", "approach"} and single["approach_change"] > 0
     assert 0 < single["tasks"]["push_button"]["last_third_along_ray"]["v0"] < 1
     assert single["views"] == 1 and twin["views"] == 2
+    # the gripper toggled in place changes the frame (the fingers move); held as long, hardly at all
+    grip = single["tasks"]["push_button"]["gripper"]
+    assert grip["toggle"] > 10 * grip["hold"] and 0 < single["gripper_over_across"] < 1
     assert single["ray_over_across"]["v0"] < 0.6
     assert twin["ray_over_across"]["v0"] > single["ray_over_across"]["v0"] + 0.15

@@ -11,7 +11,12 @@ whatever the camera, so cameras compare on it), and the frame's embedding is com
 unmoved one's (mean |.|: the planner's `l1` distance). A view that sees its ray at a small fraction
 of "across" leaves the planner blind along that direction. Per task it also reports how much of the
 demos' last-third tool motion lies along each view's ray (`last_third_along_ray`, from the recorded
-states: the share of the final centimetres the view is blind to).
+states: the share of the final centimetres the view is blind to). And whether the latents see the
+gripper itself (`gripper`): at the frame before the demo first shuts its gripper (at the cube, for a
+grasp; the probe frame above when a demo never shuts it), the frame after toggling the gripper for
+`GRIP_PERIODS` recorded-frame periods without moving (`toggle`) against the unmoved frame, beside
+the same periods held (`hold`: what settling alone changes); `gripper_over_across` compares the
+toggle with the largest offset across the first view's ray.
 
 `embed` maps an RGB frame (H, W, 3) uint8 to an array: the encoder's latents (`encoder_embed`), or
 the pixels themselves (`pixel_embed`, no model). World frame, metres; the report in mm.
@@ -24,6 +29,8 @@ from collections.abc import Callable
 import numpy as np
 
 from pipelines.camera import CameraSpec
+
+GRIP_PERIODS = 2  # recorded-frame periods the gripper probe waits after toggling (a close takes 0.4-0.6 s)
 
 
 def view_directions(camera: CameraSpec) -> dict[str, np.ndarray]:
@@ -63,7 +70,7 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
     one compares cameras on the same scenes). See the module docstring. Raises `StoreError` / `ValueError`
     naming the problem (no demos, a task the store lacks, a store without states to drive to)."""
     from demojepa.config import ImitateConfig
-    from demojepa.imitate import TargetArm
+    from demojepa.imitate import SHUT, TargetArm
     from pipelines.episode import SceneCache
     from pipelines.store import EpisodeStore, StoreError
 
@@ -94,6 +101,7 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
             rows = {name: {o: [] for o in offsets_mm} for name in names}
             moved = {name: {o: [] for o in offsets_mm} for name in names}
             last_third = []   # the demos' recorded tool steps over their last third (m, world)
+            grip = {"toggle": [], "hold": []}
             for ep in eps:
                 sl = store.episode_slice(ep)
                 S = store.frames("state", sl.start, sl.stop)
@@ -101,8 +109,15 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
                 last_third.append(steps[len(steps) * 2 // 3:])
                 arm = TargetArm(attrs["robot"], task, int(meta["variation"][ep]), int(meta["seed"][ep]), fps=fps,
                                 camera=camera, camera_jitter=jitter, cfg=cfg, cache=cache)
-                for k in range(1, max(1, len(S) - frames_from_end)):
+                probe_at = max(1, len(S) - frames_from_end) - 1
+                shut = np.flatnonzero(S[:, 6] >= SHUT)
+                grip_at = min(int(shut[0]) - 1, probe_at) if len(shut) else probe_at
+                if grip_at < 1:
+                    _gripper_probe(arm, embed, grip)
+                for k in range(1, probe_at + 1):
                     _servo(arm, S[k, :3], steps=1)
+                    if k == grip_at:
+                        _gripper_probe(arm, embed, grip)
                 rgb0, s0 = arm.observe()
                 z0, saved = embed(rgb0), arm.sim.get_state()
                 rest = S[-1, :3] - s0[:3]   # what is left of the demo's motion (a still end: straight up)
@@ -122,6 +137,7 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
                 "change": {name: {f"{o:g}": float(np.median(r[o])) for o in offsets_mm} for name, r in rows.items()},
                 "moved_mm": {name: {f"{o:g}": float(np.median(m[o])) for o in offsets_mm} for name, m in moved.items()},
                 "last_third_along_ray": ray_share(np.concatenate(last_third), camera),
+                "gripper": {name: float(np.median(v)) for name, v in grip.items()},
             }
     finally:
         store.close()
@@ -134,7 +150,27 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
     return {"store": str(store_path), "camera": camera.as_dict(), "views": len(camera.views()),
             "offsets_mm": list(offsets_mm), "frames_from_end": frames_from_end,
             "directions": {k: v.round(4).tolist() for k, v in dirs.items()}, "tasks": per_task,
-            "ray_over_across": ratios, "approach_change": median("approach")}
+            "ray_over_across": ratios, "approach_change": median("approach"),
+            "gripper_over_across": float(np.median([r["gripper"]["toggle"] for r in per_task.values()]))
+            / max(median("v0_across"), 1e-12)}
+
+
+def _gripper_probe(arm, embed: Callable[[np.ndarray], np.ndarray], out: dict[str, list]) -> None:
+    """Append to `out` the latent change of toggling the gripper (close when open, else open) for
+    GRIP_PERIODS periods in place (`toggle`), and of holding it as long (`hold`); the arm, its latch
+    and the scene are left as they were."""
+    from demojepa.imitate import SHUT
+
+    rgb0, s0 = arm.observe()
+    z0, saved, latch = embed(rgb0), arm.sim.get_state(), arm.gripper
+    for name, dg in (("hold", 0.0), ("toggle", 1.0 if s0[6] < SHUT else -1.0)):
+        arm.sim.set_state(saved)
+        arm.gripper = latch
+        for _ in range(GRIP_PERIODS):
+            arm.execute(np.r_[np.zeros(6), dg])
+        out[name].append(float(np.abs(embed(arm.observe()[0]) - z0).mean()))
+    arm.sim.set_state(saved)
+    arm.gripper = latch
 
 
 def ray_share(steps: np.ndarray, camera: CameraSpec) -> dict[str, float]:
