@@ -8,6 +8,12 @@ One view cannot tell how far along its own ray a point is: moved 40 mm along the
 picture barely changes (3 % of scale at 1.15 m), across it the tool moves 5 px. `twin_azimuth` adds a
 second view of the same camera from another heading, stacked below the first in the same frame, so
 that a displacement along one view's ray moves the tool across the other's.
+
+Nor does a view of the whole workspace see the gripper: closing the fingers on a cube changes a
+128-px frame by under 3 % of a 4-cm move of the arm (README, `djepa eval views`). `wrist` adds the
+arm's own eye-in-hand camera (robosuite's `robot0_eye_in_hand` on the hand, with the robot model's
+field of view) as a second view below the first, where the fingers and the object between them
+fill the picture.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 MIN_SIZE, MAX_SIZE = 16, 2048
+WRIST_CAMERA = "robot0_eye_in_hand"  # robosuite's camera on every arm's hand (`CameraSpec.wrist`)
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,9 @@ class CameraSpec:
             distance and elevation from this azimuth. The frame is then the two views stacked, this
             camera's on top, each `width x height/2` px with half the vertical field of view
             (`fovy/2`), so the frame keeps its size and about its pixels per degree (`views()`).
+        wrist: True adds the arm's eye-in-hand camera (`WRIST_CAMERA`) as a second view below this
+            one, stacked the same way (two views of `width x height/2`; this one with `fovy/2`). It
+            moves with the hand, so it has no fixed pose: `views()` lists the fixed views only.
     """
 
     lookat: tuple[float, float, float] = (-0.2, 0.0, 1.02)
@@ -44,6 +54,7 @@ class CameraSpec:
     width: int = 128
     height: int = 128
     twin_azimuth: float | None = None
+    wrist: bool = False
 
     def __post_init__(self):
         for name in ("width", "height"):
@@ -54,23 +65,34 @@ class CameraSpec:
             raise ValueError(f"camera fovy must be in [1, 170] degrees, got {self.fovy}")
         if self.distance <= 0:
             raise ValueError(f"camera distance must be positive, got {self.distance}")
-        if self.twin_azimuth is not None and (self.height % 2 or self.height < 2 * MIN_SIZE):
-            raise ValueError(f"a twin camera stacks two views of height/2: height must be even and >= "
-                             f"{2 * MIN_SIZE}, got {self.height}")
+        if self.twin_azimuth is not None and self.wrist:
+            raise ValueError("a camera has a twin view or a wrist view, not both")
+        if (self.twin_azimuth is not None or self.wrist) and (self.height % 2 or self.height < 2 * MIN_SIZE):
+            raise ValueError(f"a {'twin' if self.twin_azimuth is not None else 'wrist'} camera stacks two views "
+                             f"of height/2: height must be even and >= {2 * MIN_SIZE}, got {self.height}")
 
     def views(self) -> tuple["CameraSpec", ...]:
-        """The single views the frame is made of, top to bottom: `(self,)`, or with `twin_azimuth` this
-        camera and its twin, each `width x height/2` px with field of view `fovy/2`."""
-        if self.twin_azimuth is None:
+        """The fixed single views the frame is made of, top to bottom: `(self,)`, or with `twin_azimuth`
+        this camera and its twin, each `width x height/2` px with field of view `fovy/2`; with `wrist`
+        this camera's half alone (the wrist view below it moves with the hand: `n_views`)."""
+        if self.twin_azimuth is None and not self.wrist:
             return (self,)
-        half = replace(self, height=self.height // 2, fovy=self.fovy / 2, twin_azimuth=None)
-        return half, replace(half, azimuth=self.twin_azimuth)
+        half = replace(self, height=self.height // 2, fovy=self.fovy / 2, twin_azimuth=None, wrist=False)
+        return (half,) if self.wrist else (half, replace(half, azimuth=self.twin_azimuth))
+
+    @property
+    def n_views(self) -> int:
+        """Views stacked in a frame: the fixed ones and the wrist view."""
+        return len(self.views()) + int(self.wrist)
 
     def as_dict(self) -> dict:
-        """The fields, JSON-ready (`twin_azimuth` only when set: a one-view camera reads as before)."""
+        """The fields, JSON-ready (`twin_azimuth` and `wrist` only when set: a one-view camera reads as
+        before)."""
         d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
         if d["twin_azimuth"] is None:
             del d["twin_azimuth"]
+        if not d["wrist"]:
+            del d["wrist"]
         return d
 
     def resized(self, width: int, height: int | None = None) -> "CameraSpec":
@@ -147,10 +169,12 @@ class CameraSpec:
         }
         if self.twin_azimuth is not None:
             attrs["views"] = [v.to_attrs() for v in self.views()]
+        if self.wrist:
+            attrs["wrist_camera"] = WRIST_CAMERA
         return attrs
 
     @classmethod
     def from_attrs(cls, attrs: dict) -> "CameraSpec":
         fields = {k: attrs[k] for k in ("lookat", "distance", "azimuth", "elevation", "fovy", "width", "height")}
         fields["lookat"] = tuple(fields["lookat"])
-        return cls(**fields, twin_azimuth=attrs.get("twin_azimuth"))
+        return cls(**fields, twin_azimuth=attrs.get("twin_azimuth"), wrist=bool(attrs.get("wrist", False)))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from pipelines.camera import CameraSpec
+from pipelines.camera import WRIST_CAMERA, CameraSpec
 from pipelines.scene import HIDDEN_GROUP
 
 
@@ -35,7 +35,8 @@ class FrameRenderer:
     def __init__(self, model: mujoco.MjModel, camera_id: int, width: int, height: int, quality: bool = False):
         self.model = model
         self.camera_id = camera_id
-        self._poses: list[tuple] = []   # > 1 view: each view's camera pose, drawn in turn (`for_camera`)
+        self._poses: list[tuple] = []   # > 1 view: each fixed view's camera pose, drawn in turn (`for_camera`)
+        self._wrist: int | None = None  # the eye-in-hand camera's id when the frame ends with the wrist view
         self.renderer = mujoco.Renderer(model, height=height, width=width)
         # robosuite's collision geoms were moved to HIDDEN_GROUP by scene.py; everything else shows.
         self.option = mujoco.MjvOption()
@@ -53,7 +54,12 @@ class FrameRenderer:
         if (views[0].width, views[0].height) != (self.renderer.width, self.renderer.height):
             raise ValueError(f"a {self.renderer.width}x{self.renderer.height} renderer cannot draw views of "
                              f"{views[0].width}x{views[0].height}")
-        self._poses = [(v.position(), v.quat_wxyz(), v.fovy) for v in views] if len(views) > 1 else []
+        self._poses = [(v.position(), v.quat_wxyz(), v.fovy) for v in views] if camera.n_views > 1 else []
+        self._wrist = None
+        if camera.wrist:
+            self._wrist = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, WRIST_CAMERA)
+            if self._wrist < 0:
+                raise ValueError(f"this scene's arm has no eye-in-hand camera {WRIST_CAMERA!r} for camera.wrist")
         return self
 
     def render(self, data: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
@@ -62,7 +68,10 @@ class FrameRenderer:
             return self.renderer.render(out=out)
         h = self.renderer.height
         if out is None:
-            out = np.empty((h * len(self._poses), self.renderer.width, 3), dtype=np.uint8)
+            out = np.empty((h * (len(self._poses) + (self._wrist is not None)), self.renderer.width, 3), dtype=np.uint8)
+        if self._wrist is not None:                    # the last slot: the hand's own camera, where the hand is now
+            self.renderer.update_scene(data, camera=self._wrist, scene_option=self.option)
+            self.renderer.render(out=out[len(self._poses) * h:(len(self._poses) + 1) * h])
         for k in reversed(range(len(self._poses))):   # bottom view first: the first view's pose is left applied
             _set_pose(self.model, data, self.camera_id, self._poses[k])
             self.renderer.update_scene(data, camera=self.camera_id, scene_option=self.option)

@@ -10,6 +10,8 @@
 #   DATA_CONFIG=configs/data/workspace_twin.yaml bash scripts/closed_loop.sh runs/tw   the twin-view camera
 #   DATA_CONFIG=configs/data/workspace_twin_full.yaml VIEWS=2 bash scripts/closed_loop.sh runs/tf   the twin
 #       at full resolution (each view 128 px, encoded alone: encoder.views)
+#   DATA_CONFIG=configs/data/workspace_wrist.yaml VIEWS=2 bash scripts/closed_loop.sh runs/wr   the workspace
+#       camera with the arm's eye-in-hand camera below it (each view 128 px, encoded alone)
 #
 # Data: the Panda through the workspace camera (configs/data/workspace.yaml): DEMOS planner demos and
 # PLAY task-agnostic play episodes (noisy replays, reaches, pushes, grasp attempts) per task, in the

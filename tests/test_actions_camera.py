@@ -72,6 +72,38 @@ def test_twin_camera_stacks_its_two_views_in_one_frame():
     assert np.abs(frame[:32].astype(int) - frame[32:]).mean() > 5.0   # two different views
 
 
+def test_wrist_camera_stacks_the_hands_own_view_below_the_fixed_one():
+    """`wrist`: the frame is the fixed view (rendered alone, half the height and fovy) above the arm's
+    eye-in-hand camera, which moves with the hand; the description round-trips, a one-view camera
+    reads as before, and a twin and a wrist view together are refused."""
+    from pipelines.episode import SceneCache, stage_scene
+
+    cam = CameraSpec(width=64, height=64, wrist=True)
+    (top,) = cam.views()
+    assert (top.height, top.fovy, cam.n_views) == (32, cam.fovy / 2, 2) and not top.wrist
+    assert CameraSpec.from_attrs(cam.to_attrs()) == cam and cam.to_attrs()["wrist_camera"] == "robot0_eye_in_hand"
+    assert "wrist" not in CameraSpec().as_dict() and CameraSpec().n_views == 1
+    with pytest.raises(ValueError, match="not both"):
+        CameraSpec(width=64, height=64, wrist=True, twin_azimuth=40.0)
+    with pytest.raises(ValueError, match="even"):
+        CameraSpec(width=64, height=63, wrist=True)
+
+    cache = SceneCache()
+    staged = stage_scene("panda", "reach", 0, 0, cam, cache=cache)
+    frame = staged.renderer.render(staged.sim.data).copy()
+    assert frame.shape == (64, 64, 3)
+    alone = stage_scene("panda", "reach", 0, 0, top, cache=cache)
+    assert np.abs(frame[:32].astype(int) - alone.renderer.render(alone.sim.data)).mean() < 1.0
+    # the wrist view follows the hand: move the arm and it changes far more than the fixed view does
+    sim = staged.sim
+    q = sim.arm_q().copy()
+    q[0] += 0.3
+    sim.data.qpos[sim.scene.arm_qpos] = q
+    sim.refresh()
+    moved = staged.renderer.for_camera(cam).render(sim.data).astype(int)   # (the cache's renderer drew `top` last)
+    assert np.abs(moved[32:] - frame[32:]).mean() > 2 * np.abs(moved[:32] - frame[:32]).mean()
+
+
 def test_ray_share_is_the_part_of_a_motion_along_each_views_ray():
     """A vertical motion seen from 40 deg elevation lies sin^2(40 deg) along the ray, whatever the
     azimuth; a horizontal motion across the ray, none of it; a twin reports both views."""

@@ -147,7 +147,7 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
         return float(np.median([r["change"][name][top] for r in per_task.values()]))
 
     ratios = {f"v{i}": median(f"v{i}_ray") / max(median(f"v{i}_across"), 1e-12) for i in range(len(camera.views()))}
-    return {"store": str(store_path), "camera": camera.as_dict(), "views": len(camera.views()),
+    return {"store": str(store_path), "camera": camera.as_dict(), "views": camera.n_views,
             "offsets_mm": list(offsets_mm), "frames_from_end": frames_from_end,
             "directions": {k: v.round(4).tolist() for k, v in dirs.items()}, "tasks": per_task,
             "ray_over_across": ratios, "approach_change": median("approach"),
