@@ -161,6 +161,24 @@ def test_held_out_scenes_are_known_wherever_the_evaluation_runs(tmp_path, monkey
         is_training_store(store, {"store": "runs/panda.zarr"})
 
 
+def test_another_store_never_counts_the_models_training_scenes_held_out(tmp_path):
+    """On its own store a world model is evaluated on its validation split; on another store (here a
+    copy with one more episode) on every episode whose scene it did not train on: the copy's training
+    scenes stay out, its unseen ones are in."""
+    from demojepa.evaluate.world_model import held_out_episodes
+
+    eps = [("demo", "reach")] * 4
+    with _store(tmp_path / "a.zarr", eps):
+        pass
+    with _store(tmp_path / "b.zarr", eps + [("demo", "reach")]):
+        pass
+    meta = {"store": str(tmp_path / "a.zarr"), "split": {"train": [0, 1], "val": [2, 3]}}
+    assert held_out_episodes(tmp_path / "a.zarr", meta) == ([2, 3], "validation split")
+    assert held_out_episodes(tmp_path / "b.zarr", meta) == ([2, 3, 4], "episodes of scenes it did not train on")
+    gone = {**meta, "store": str(tmp_path / "moved.zarr")}
+    assert held_out_episodes(tmp_path / "b.zarr", gone) == ([0, 1, 2, 3, 4], "all episodes")
+
+
 def test_wilson_interval():
     lo, hi = wilson(5, 10)
     assert abs(lo - 0.2366) < 1e-3 and abs(hi - 0.7634) < 1e-3

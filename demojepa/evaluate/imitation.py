@@ -141,17 +141,16 @@ def predictor_delta_and_split(models: Models, cfg: DemoJepaConfig) -> tuple[int,
 def held_out_jobs(pairs, wm_meta: dict, split: SplitConfig, suites: tuple[str, ...], methods: list[str],
                   episodes: int, tasks: list[str] | None, videos: int) -> list[Job]:
     """Up to `episodes` held-out scenes per task of the chosen suites, every method on each."""
-    from demojepa.evaluate.world_model import is_training_store
+    from demojepa.evaluate.world_model import held_out_episodes
 
     if pairs.target.attrs.get("robot") != wm_meta.get("robot"):
         raise ImitationError(f"the world model drives a {wm_meta.get('robot')}; the pairs' target arm is "
                              f"{pairs.target.attrs.get('robot')}")
     meta = pairs.store.meta_table()
     try:
-        own_store = is_training_store(pairs.target.path, wm_meta)
+        held = set(held_out_episodes(pairs.target.path, wm_meta)[0])   # never a scene the world model trained on
     except DataError as e:
         raise ImitationError(str(e)) from None
-    held = set(wm_meta["split"]["val"]) if own_store else set(range(pairs.target.n_episodes))
     s_tasks = pairs.source.meta_table()["task"]
     known = sorted(set(str(t) for t in meta["task"]))
     for t in tasks or []:

@@ -59,6 +59,25 @@ def is_training_store(store: str | Path, meta: dict) -> bool:
     return same_path(store, recorded)
 
 
+def held_out_episodes(store: str | Path, meta: dict) -> tuple[list[int], str]:
+    """The episodes of `store` a world model (its saved `meta`) can be evaluated on, and how they were
+    chosen: on the store it trained on, its validation split; on another store, every episode whose
+    scene (`scene_id`) it did not train on -- a copy of its training store, or one sharing scenes
+    with it, must not count the training scenes held out (when the training store is gone, every
+    episode)."""
+    if is_training_store(store, meta):
+        return list(meta["split"]["val"]), "validation split"
+    with EpisodeStore.open(str(store)) as s:
+        n, ids = s.n_episodes, s.meta_table().get("scene_id")
+    trained: set[str] = set()
+    if ids is not None and Path(meta["store"]).exists():
+        with EpisodeStore.open(str(meta["store"])) as t:
+            t_ids = t.meta_table().get("scene_id")
+            trained = {str(t_ids[e]) for e in meta["split"]["train"]} if t_ids is not None else set()
+    keep = [e for e in range(n) if ids is None or str(ids[e]) not in trained]
+    return keep, "all episodes" if len(keep) == n else "episodes of scenes it did not train on"
+
+
 def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
                      random_actions: int = 16, near_mm: float = 10.0, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
                      device: torch.device | None = None,
@@ -67,14 +86,13 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     encoder, wm, meta = load_world_model(checkpoint, device)
     with EpisodeStore.open(store) as s:
         robot, camera = s.attrs.get("robot"), s.attrs.get("camera")
-        n_eps, tasks = s.n_episodes, [str(t) for t in s.meta_table()["task"]]
+        tasks = [str(t) for t in s.meta_table()["task"]]
     if meta.get("robot") and robot != meta["robot"]:
         raise DataError(f"the world model was trained on a {meta['robot']} store; {store} is a {robot} store")
-    held_out = "validation split" if is_training_store(store, meta) else "all episodes"
-    episodes = meta["split"]["val"] if held_out == "validation split" else list(range(n_eps))
+    episodes, held_out = held_out_episodes(store, meta)
     if not episodes:
-        raise DataError("no held-out episodes: the run's validation split is empty (data.val_fraction = 0); "
-                        "evaluate on another store")
+        raise DataError(f"no held-out episodes in {store} ({held_out}: the run's validation split is empty "
+                        "(data.val_fraction = 0), or the store holds only scenes the model trained on)")
     source = StoreFrames(store, episodes, meta.get("data_key", "rgb"), in_memory=True)
     encoder.check_frames(*source.frame_shape[:2])
     h = encode_source(encoder, source, device)
