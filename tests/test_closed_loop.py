@@ -214,7 +214,8 @@ def test_tracking_measures_the_arm_against_the_recording_at_the_goal_planned_tow
     """Per step the tool position is compared with the paired recording's at the frame of the goal
     in effect *during* the step (source index i before it, + Delta, through the frame map); the
     final error is against the recording's last frame."""
-    from demojepa.imitate import StepLog, matched_target_frame, tracking
+    from demojepa.evaluate.tracking import tracking
+    from demojepa.imitate import StepLog, matched_target_frame
 
     T, delta = 8, 2
     target = np.zeros((T, 7))
@@ -241,7 +242,8 @@ def test_tracking_measures_the_arm_against_the_recording_at_the_goal_planned_tow
 def test_closest_approach_tells_a_grasp_that_arrived_closed_from_one_that_never_arrived():
     """Per object: the tool's smallest distance to its starting position, the step, and the gripper
     there; an arm that passes 5 mm over the cube with the gripper already shut reads as such."""
-    from demojepa.imitate import StepLog, closest_approach
+    from demojepa.evaluate.tracking import closest_approach
+    from demojepa.imitate import StepLog
 
     cube = np.array([0.1, 0.0, 0.02, 1, 0, 0, 0])
     path = [[0.1, 0.0, 0.2], [0.1, 0.0, 0.025], [0.1, 0.0, 0.1]]          # down to 5 mm above it, up again
@@ -257,7 +259,8 @@ def test_first_shut_times_the_gripper_against_the_recording():
     """The first step whose gripper is shut, the recording frame of the goal planned toward then, and
     the recording's own first shut frame: a gripper that closes while the goal still shows it open
     is `early`; one that never shuts, or a recording that never does, gives nothing."""
-    from demojepa.imitate import StepLog, first_shut
+    from demojepa.evaluate.tracking import first_shut
+    from demojepa.imitate import StepLog
 
     rec = np.zeros((10, 7))
     rec[6:, 6] = 0.5                                         # the recording grasps at frame 6

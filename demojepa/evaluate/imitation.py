@@ -199,8 +199,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
     import torch
 
-    from demojepa.imitate import (Prompt, TargetArm, closest_approach, demo_epsilon, first_shut, imitate, make_actor,
-                                  tracking)
+    from demojepa.evaluate.tracking import closest_approach, first_shut, tracking
+    from demojepa.imitate import Prompt, TargetArm, demo_epsilon, imitate, make_actor
     from pipelines.camera import CameraSpec
     from pipelines.tasks import get_task
 

@@ -76,19 +76,19 @@ def _rate(rs: list[dict]) -> dict:
     return {"rate": float(np.mean([r["success"] for r in rs])), "n": len(rs), "successes": k,
             "wilson95": list(wilson(k, len(rs))),
             "steps_mean": float(np.mean([r.get("steps", 0) for r in rs])),
-            # the arm against the paired target recording (`imitate.tracking`), median over rollouts
+            # the arm against the paired target recording (`evaluate.tracking`), median over rollouts
             "tcp_error_median_mm": _median([r.get("tcp_error_median_mm") for r in rs]),
             "tcp_error_final_mm": _median([r.get("tcp_error_final_mm") for r in rs]),
             **_closest(rs)}
 
 
 def _closest(rs: list[dict]) -> dict:
-    """From each rollout's `closest_approach` (`imitate.closest_approach`), its nearest task object:
+    """From each rollout's `closest_approach` (`evaluate.tracking.closest_approach`), its nearest task object:
     `closest_mm` the median distance (mm) over rollouts, `shut_at_closest` how many rollouts had the
-    gripper shut (`imitate.SHUT`) there; and from `first_shut`, `shut_early` how many shut it while
+    gripper shut (`evaluate.tracking.SHUT`) there; and from `first_shut`, `shut_early` how many shut it while
     the goal's recording frame still showed it open; {} for rollouts without the field (a task
     without objects)."""
-    from demojepa.imitate import SHUT
+    from demojepa.evaluate.tracking import SHUT
 
     nearest = [min(r["closest_approach"].values(), key=lambda c: c["mm"]) for r in rs if r.get("closest_approach")]
     if not nearest:
@@ -143,7 +143,7 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
         for m in methods) + " |")
     lines += ["", "Success rate (successes / rollouts) [Wilson 95 % interval]; suite averages are means of "
               "the per-task rates.", "",
-              "Tracking of the paired target recording (`imitate.tracking`), median over rollouts: the tool "
+              "Tracking of the paired target recording (`evaluate.tracking`), median over rollouts: the tool "
               "position after each step against the recording's at the goal's frame (median over steps) / "
               "at the end against the recording's last frame, mm:", "",
               "| task | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 1)]

@@ -70,7 +70,8 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
     one compares cameras on the same scenes). See the module docstring. Raises `StoreError` / `ValueError`
     naming the problem (no demos, a task the store lacks, a store without states to drive to)."""
     from demojepa.config import ImitateConfig
-    from demojepa.imitate import SHUT, TargetArm
+    from demojepa.evaluate.tracking import SHUT
+    from demojepa.imitate import TargetArm
     from pipelines.episode import SceneCache
     from pipelines.store import EpisodeStore, StoreError
 
@@ -159,7 +160,7 @@ def _gripper_probe(arm, embed: Callable[[np.ndarray], np.ndarray], out: dict[str
     """Append to `out` the latent change of toggling the gripper (close when open, else open) for
     GRIP_PERIODS periods in place (`toggle`), and of holding it as long (`hold`); the arm, its latch
     and the scene are left as they were."""
-    from demojepa.imitate import SHUT
+    from demojepa.evaluate.tracking import SHUT
 
     rgb0, s0 = arm.observe()
     z0, saved, latch = embed(rgb0), arm.sim.get_state(), arm.gripper
