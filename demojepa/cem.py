@@ -21,8 +21,8 @@ paper's energy.
 
 With `gripper: branches` the gripper is not searched: CEM runs twice over the arm's motion, with
 dgripper 0 throughout (keep) and with dgripper +-`gripper_toggle` at the first step (toggle: close
-when the measured closing fraction is below 0.25, else open), and the branch of lower final energy
-is returned -- a binary choice for the target arm's latched gripper, which averaging elites' dgripper
+when the measured closing fraction is below `pipelines.actions.SHUT`, else open), and the branch of
+lower final energy is returned -- a binary choice for the target arm's latched gripper, which averaging elites' dgripper
 rarely pushes past the latch threshold.
 
 With `gripper: absolute` (the paper's deploy code) CEM searches the gripper as an absolute closing
@@ -44,6 +44,7 @@ import torch
 
 from demojepa.config import PlanConfig
 from demojepa.world_model import energy, integrate_states
+from pipelines.actions import SHUT
 
 
 def project(actions: torch.Tensor, cfg: PlanConfig) -> torch.Tensor:
@@ -163,7 +164,7 @@ class CEMPlanner:
         if cfg.gripper in ("search", "absolute"):
             result = self._cem(z_t, s_t, goal, M0, S0, generator)
         else:
-            toggle = cfg.gripper_toggle if float(s_t[6]) < 0.25 else -cfg.gripper_toggle
+            toggle = cfg.gripper_toggle if float(s_t[6]) < SHUT else -cfg.gripper_toggle
             results = []
             for first in (0.0, toggle):                    # keep, toggle
                 fixed = torch.zeros(cfg.horizon)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+SHUT = 0.25  # closing fraction s_k[6] from which a gripper counts as shut (a grasp of the cube stops at about 0.5)
+
 
 def actions_from_states(states: np.ndarray) -> np.ndarray:
     """(N, 7) states -> (N, 7) actions; row k moves s_k to s_{k+1}, last row zero."""

@@ -266,6 +266,45 @@ def test_lerobot_export_layout_field_by_field_and_round_trip(store, tmp_path):
     assert err < 4.0  # H.264 at crf 18 on 32x32 frames (mean absolute error, 0..255)
 
 
+def test_a_wrist_camera_exports_one_key_per_view_and_imports_back_stacked(tmp_path):
+    """robomimic and LeRobot clients read each camera under its own key (robosuite's
+    robot0_eye_in_hand_image, LeRobot's observation.images.wrist), not a stacked frame."""
+    path = tmp_path / "wrist.zarr"
+    generate(GenerateConfig(robot="panda", tasks=["reach"], episodes=1,
+                            camera=CameraSpec(width=32, height=64, wrist=True)), str(path))
+    s = EpisodeStore.open(str(path))
+    rgb = s.frames("rgb")
+    assert rgb.shape[1:] == (64, 32, 3) and s.attrs["camera"]["wrist"]
+    out = tmp_path / "w.hdf5"
+    export_robomimic(str(path), str(out))
+    with h5py.File(out) as f:
+        obs = f["data/demo_0/obs"]
+        np.testing.assert_array_equal(obs["agentview_image"][()], rgb[:, :32])
+        np.testing.assert_array_equal(obs["robot0_eye_in_hand_image"][()], rgb[:, 32:])
+        assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["camera_names"] == ["agentview", "robot0_eye_in_hand"]
+    import_robomimic(str(out), str(tmp_path / "back.zarr"), robot="panda")   # our export: both views, stacked back
+    back = EpisodeStore.open(str(tmp_path / "back.zarr"))
+    np.testing.assert_array_equal(back.frames("rgb"), rgb)
+    assert back.attrs["camera"]["wrist"]
+    import_robomimic(str(out), str(tmp_path / "hand.zarr"), robot="panda", camera="robot0_eye_in_hand_image")
+    hand = EpisodeStore.open(str(tmp_path / "hand.zarr"))   # one view: not the stacked camera's description
+    np.testing.assert_array_equal(hand.frames("rgb"), rgb[:, 32:])
+    assert not hand.attrs["camera"]
+    with pytest.raises(ImportFormatError, match="no obs key 'wrist_image'"):
+        import_robomimic(str(out), str(tmp_path / "bad.zarr"), camera="agentview_image,wrist_image")
+    assert not (tmp_path / "bad.zarr").exists()
+
+    export_lerobot(str(path), str(tmp_path / "lerobot"))
+    info = json.loads((tmp_path / "lerobot/meta/info.json").read_text())
+    for key in ("observation.images.front", "observation.images.wrist"):
+        assert info["features"][key]["shape"] == [32, 32, 3]
+        assert (tmp_path / "lerobot/videos" / key / "chunk-000/file-000.mp4").exists()
+    import_lerobot(str(tmp_path / "lerobot"), str(tmp_path / "lr.zarr"),
+                   camera="observation.images.front,observation.images.wrist")
+    lr = EpisodeStore.open(str(tmp_path / "lr.zarr")).frames("rgb")
+    assert lr.shape == rgb.shape and np.abs(lr.astype(float) - rgb).mean() < 6.0   # H.264 at crf 18
+
+
 def test_bad_inputs_are_clear_errors_and_leave_only_whole_episodes(tmp_path):
     junk = tmp_path / "junk.hdf5"
     junk.write_text("not hdf5")

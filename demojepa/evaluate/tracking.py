@@ -10,6 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from demojepa.imitate import StepLog, matched_target_frame
+from pipelines.actions import SHUT
+
+__all__ = ["SHUT", "closest_approach", "first_shut", "tracking"]
 
 def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int,
              ray: np.ndarray | None = None) -> dict:
@@ -52,7 +55,6 @@ def closest_approach(log: list[StepLog], objects: dict[str, np.ndarray]) -> dict
     return {"closest_approach": out}
 
 
-SHUT = 0.25  # closing fraction from which a gripper counts as shut (a grasp of the cube stops at about 0.5)
 
 
 def first_shut(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int) -> dict:

@@ -78,6 +78,35 @@ def resize_frames(frames: np.ndarray, size: int | None) -> np.ndarray:
     return np.stack([cv2.resize(f, (size, size), interpolation=cv2.INTER_AREA) for f in frames])
 
 
+def view_names(camera: dict, first: str, wrist: str) -> list[str]:
+    """The names an export gives the views a store's frames stack, top to bottom (`CameraSpec.views`):
+    `[first]` for one view, `[first, wrist]` with the arm's eye-in-hand view below (`camera.wrist`;
+    robomimic calls it `robot0_eye_in_hand`, LeRobot datasets `wrist`), `[first, first_twin]` with a
+    twin view. `camera` is a store's `camera` attribute (empty for an imported store: one view)."""
+    if camera.get("wrist"):
+        return [first, wrist]
+    if camera.get("twin_azimuth") is not None:
+        return [first, f"{first}_twin"]
+    return [first]
+
+
+def split_views(frames: np.ndarray, n: int) -> list[np.ndarray]:
+    """(T, n*h, W, 3) frames of `n` stacked views -> n arrays (T, h, W, 3), top to bottom."""
+    return np.split(frames, n, axis=1) if n > 1 else [frames]
+
+
+def stack_views(views: list[np.ndarray], where: str) -> np.ndarray:
+    """The inverse of `split_views`: views of one width and length stacked top to bottom into one
+    frame, as a store holds a wrist or twin camera's (an `ImportFormatError` when they do not fit)."""
+    if len(views) == 1:
+        return views[0]
+    shapes = [v.shape for v in views]
+    if len({(s[0], s[2]) for s in shapes}) > 1:
+        raise ImportFormatError(f"{where}: views to stack need one length and width, got {shapes} "
+                                f"(pass a size to resize each to size x size)")
+    return np.concatenate(views, axis=1)
+
+
 def state_from_pose(pos: np.ndarray, quat_wxyz: np.ndarray, gripper: np.ndarray) -> np.ndarray:
     """DESIGN.md state (T, 7) float32 from TCP position (T, 3) m, quaternion wxyz (T, 4) and gripper
     closing fraction (T,)."""

@@ -30,8 +30,9 @@ from fractions import Fraction
 
 import numpy as np
 
-from pipelines.interop.common import (ImportFormatError, ImportSummary, check_robot_name, export_source,
-                                      validate_episode, with_actions, write_episodes, written_beside)
+from pipelines.interop.common import (ImportFormatError, ImportSummary, check_robot_name, export_source, split_views,
+                                      stack_views, validate_episode, view_names, with_actions, write_episodes,
+                                      written_beside)
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
@@ -153,7 +154,9 @@ class _VideoWriter:
 
 def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_name: str = "front",
                    overwrite: bool = False, progress=None) -> dict:
-    """Write the store as a LeRobot v3.0 dataset folder at `out` (written beside, then renamed)."""
+    """Write the store as a LeRobot v3.0 dataset folder at `out` (written beside, then renamed). A
+    frame of stacked views is one video feature per view (`view_names`): with the wrist camera
+    `observation.images.<camera_name>` and `observation.images.wrist`."""
     import pandas as pd
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -166,15 +169,18 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
     fps = int(round(float(a["fps"])))
     with written_beside(out) as tmp:   # out.partial, moved into place on success, deleted on an error
         os.makedirs(os.path.join(tmp, "meta"))
-        vkey = f"observation.images.{camera_name}"
+        views = view_names(a.get("camera") or {}, camera_name, "wrist") if image_key == "rgb" else [camera_name]
+        vkeys = [f"observation.images.{v}" for v in views]   # one video feature per stacked view
         has_video, has_sa = image_key in keys, "state" in keys and "action" in keys
         features = {}
         if has_video:
             h, w = store.frames(image_key, 0, 1).shape[1:3]
-            features[vkey] = {"dtype": "video", "shape": [int(h), int(w), 3], "names": ["height", "width", "channels"],
-                              "info": {"video.height": int(h), "video.width": int(w), "video.codec": "h264",
-                                       "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": fps,
-                                       "video.channels": 3, "has_audio": False}}
+            h //= len(views)
+            for vkey in vkeys:
+                features[vkey] = {"dtype": "video", "shape": [int(h), int(w), 3], "names": ["height", "width", "channels"],
+                                  "info": {"video.height": int(h), "video.width": int(w), "video.codec": "h264",
+                                           "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": fps,
+                                           "video.channels": 3, "has_audio": False}}
         if has_sa:
             features["observation.state"] = {"dtype": "float32", "shape": [7], "names": STATE_NAMES}
             features["action"] = {"dtype": "float32", "shape": [7], "names": ACTION_NAMES}
@@ -183,8 +189,8 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
 
         tasks = sorted(set(meta["task"].tolist()))
         task_index = {t: i for i, t in enumerate(tasks)}
-        video = _VideoWriter(tmp, vkey, fps, int(features[vkey]["shape"][1]), int(features[vkey]["shape"][0])) \
-            if has_video else None
+        videos = {vkey: _VideoWriter(tmp, vkey, fps, int(features[vkey]["shape"][1]), int(features[vkey]["shape"][0]))
+                  for vkey in vkeys} if has_video else {}
         schema = pa.schema([(c, pa.list_(pa.float32(), 7)) for c in vector_cols] +
                            [("timestamp", pa.float32()), ("frame_index", pa.int64()), ("episode_index", pa.int64()),
                             ("index", pa.int64()), ("task_index", pa.int64())])
@@ -220,11 +226,11 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
                 row = {"episode_index": e, "tasks": [str(meta["task"][e])], "length": n,
                        "data/chunk_index": data_chunk, "data/file_index": data_file,
                        "dataset_from_index": index, "dataset_to_index": index + n}
-                if video is not None:
-                    c, f_, t_from, t_to = video.add_episode(ep[image_key])
+                for (vkey, video), frames_v in zip(videos.items(), split_views(ep[image_key], len(videos))):
+                    c, f_, t_from, t_to = video.add_episode(frames_v)
                     row.update({f"videos/{vkey}/chunk_index": c, f"videos/{vkey}/file_index": f_,
                                 f"videos/{vkey}/from_timestamp": t_from, f"videos/{vkey}/to_timestamp": t_to})
-                    stats[vkey] = _image_stats(ep[image_key])
+                    stats[vkey] = _image_stats(frames_v)
                 row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
                 for feat, st in stats.items():
                     for sk, sv in st.items():
@@ -237,7 +243,7 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
         finally:
             if writer is not None:
                 writer.close()
-            if video is not None:
+            for video in videos.values():
                 video.close()
 
         ep_path = os.path.join(tmp, EPISODES_PATH.format(chunk_index=0, file_index=0))
@@ -262,7 +268,9 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
 # ---------------------------------------------------------------------- import
 def import_lerobot(root: str, out: str, *, robot: str | None = None, camera: str | None = None,
                    overwrite: bool = False, progress=None) -> ImportSummary:
-    """Import a LeRobot v3.0 dataset folder (frames decoded from its videos at the episode timestamps)."""
+    """Import a LeRobot v3.0 dataset folder (frames decoded from its videos at the episode timestamps).
+    `camera`: the video feature (default the first); several, comma-separated
+    (`observation.images.front,observation.images.wrist`), are stacked top to bottom into one frame."""
     import pandas as pd
 
     info_path = os.path.join(root, "meta", "info.json")
@@ -275,15 +283,18 @@ def import_lerobot(root: str, out: str, *, robot: str | None = None, camera: str
     feats = info["features"]
     videos = [k for k, v in feats.items() if v.get("dtype") == "video"]
     camera = camera or (videos[0] if videos else None)
-    if camera is not None and camera not in videos:
-        raise ImportFormatError(f"{root}: no video feature {camera!r}; video features: {videos}")
+    cameras = [c.strip() for c in camera.split(",")] if camera else []   # several: stacked top to bottom
+    for c in cameras:
+        if c not in videos:
+            raise ImportFormatError(f"{root}: no video feature {c!r}; video features: {videos}")
     eps = pd.concat([pd.read_parquet(p) for p in sorted(_glob(root, "meta/episodes"))], ignore_index=True)
     tasks = pd.read_parquet(os.path.join(root, "meta", "tasks.parquet"))
     task_of = {int(i): str(t) for t, i in zip(tasks.index, tasks["task_index"])}
     frames = pd.concat([pd.read_parquet(p) for p in sorted(_glob(root, "data"))], ignore_index=True)
     summary = ImportSummary(out, "lerobot")
-    if camera:
-        summary.keys_used["rgb"] = f"videos/{camera}"
+    if cameras:
+        summary.keys_used["rgb"] = " + ".join(f"videos/{c}" for c in cameras) + (
+            " (stacked top to bottom)" if len(cameras) > 1 else "")
     has_sa = "observation.state" in frames.columns
     if has_sa:
         summary.keys_used["state"] = "observation.state (7-D: ours; else kept as native_state)"
@@ -300,11 +311,14 @@ def import_lerobot(root: str, out: str, *, robot: str | None = None, camera: str
             e = int(row["episode_index"])
             rows = frames[frames["episode_index"] == e].sort_values("frame_index")
             data = {}
-            if camera:
+            views = []
+            for c in cameras:
                 path = os.path.join(root, info["video_path"].format(
-                    video_key=camera, chunk_index=int(row[f"videos/{camera}/chunk_index"]),
-                    file_index=int(row[f"videos/{camera}/file_index"])))
-                data["rgb"] = _decode(path, float(row[f"videos/{camera}/from_timestamp"]), len(rows), info["fps"])
+                    video_key=c, chunk_index=int(row[f"videos/{c}/chunk_index"]),
+                    file_index=int(row[f"videos/{c}/file_index"])))
+                views.append(_decode(path, float(row[f"videos/{c}/from_timestamp"]), len(rows), info["fps"]))
+            if views:
+                data["rgb"] = stack_views(views, f"{root} episode {e}")
             if has_sa:
                 state = np.stack(rows["observation.state"].to_numpy()).astype(np.float32)
                 if state.shape[1] == 7:  # our convention; actions follow from the states

@@ -17,7 +17,10 @@ Import mapping, in order of preference (the summary reports what was used):
   + gripper (`obs/djepa_gripper`, else the finger opening of `robot0_gripper_qpos`, normalised over
   the file: widest = 0 open, narrowest = 1 closed); without an EE pose the store is action-free;
 * `action`: from consecutive states (DESIGN.md); the file's own `actions` are kept as `native_action`;
-* `rgb`: `obs/<camera>` (default: the first `*_image` key); `joint_pos`: `robot0_joint_pos`;
+* `rgb`: `obs/<camera>` (default: the first `*_image` key; for our own export every view it wrote);
+  several keys (`agentview_image,robot0_eye_in_hand_image`) are stacked top to bottom into one
+  frame, as a store holds the workspace camera with the wrist view (`camera.wrist`; a model reads
+  them as two views with `encoder.views: 2`); `joint_pos`: `robot0_joint_pos`;
 * `sim_state`: `states`, only for files this toolkit exported (other files' states describe another
   MuJoCo model and are kept as `native_state`).
 """
@@ -29,10 +32,11 @@ import time
 
 import numpy as np
 
+from pipelines.camera import WRIST_CAMERA
 from pipelines.interop.common import (ImportFormatError, ImportSummary, check_images, check_robot_name,
                                       export_source, open_hdf5, read, resample_indices, resize_frames,
-                                      state_from_pose, validate_episode, with_actions, write_episodes,
-                                      written_beside)
+                                      split_views, stack_views, state_from_pose, validate_episode, view_names,
+                                      with_actions, write_episodes, written_beside)
 
 EXPORT_MARK = "djepa_store_attrs"  # data attr written by `export_robomimic`
 
@@ -65,14 +69,17 @@ def import_robomimic(path: str, out: str, *, robot: str | None = None, task: str
         first = data[names[0]]
         obs_keys = sorted(first["obs"].keys()) if "obs" in first else []
         images = [k for k in obs_keys if k.endswith("_image")]
-        if camera is None and images:
-            camera = images[0]
-        if camera is not None and camera not in obs_keys:
-            raise ImportFormatError(f"{path}: no obs key {camera!r}; image keys found: {images or 'none'}")
+        ours_views = [f"{v}_image" for v in kwargs.get("camera_names") or []] if ours else []
+        if camera is None and images:   # our own export: every view it wrote, stacked back; else the first
+            camera = ",".join(ours_views) if ours_views and set(ours_views) <= set(obs_keys) else images[0]
+        cameras = [c.strip() for c in camera.split(",")] if camera else []
+        for c in cameras:
+            if c not in obs_keys:
+                raise ImportFormatError(f"{path}: no obs key {c!r}; image keys found: {images or 'none'}")
         summary = ImportSummary(out, "robomimic")
         used = summary.keys_used
-        if camera:
-            used["rgb"] = f"obs/{camera}"
+        if cameras:
+            used["rgb"] = " + ".join(f"obs/{c}" for c in cameras) + (" (stacked top to bottom)" if len(cameras) > 1 else "")
         grip_source = "none"   # where the closing fraction comes from: djepa | command | fingers | none
         if "djepa_state" in obs_keys:
             used["state"] = "obs/djepa_state"
@@ -103,10 +110,12 @@ def import_robomimic(path: str, out: str, *, robot: str | None = None, task: str
         if "states" in first:
             used["sim_state" if ours else "native_state"] = "states"
         width_range = _gripper_range(data, names) if grip_source == "fingers" else None
-        required = [k for k in obs_keys if k == camera or k.startswith("djepa_") or k in (
+        required = [k for k in obs_keys if k in cameras or k.startswith("djepa_") or k in (
             "robot0_eef_pos", "robot0_eef_quat", "robot0_joint_pos", "robot0_gripper_qpos")]
         task_name = task or (ours or {}).get("task") or env_args.get("env_name") or "imported"
-        attrs = {"robot": robot, "fps": fps, "camera": (ours or {}).get("camera", {}),
+        # the exported camera's description holds for the frame it stacked, not for a view of it
+        camera_attrs = (ours or {}).get("camera", {}) if cameras == ours_views else {}
+        attrs = {"robot": robot, "fps": fps, "camera": camera_attrs,
                  "config": {"import": {"format": "robomimic", "file": str(path), "camera": camera, "size": size,
                                        "fps_in": fps_in, "fps": fps, "task": task_name}},
                  "import": {"format": "robomimic", "file": str(path), "keys_used": used, "env_args": env_args}}
@@ -115,7 +124,7 @@ def import_robomimic(path: str, out: str, *, robot: str | None = None, task: str
 
         def episodes():
             for i, name in enumerate(names):
-                yield _episode(data[name], f"{path}:data/{name}", used, required, camera, size, fps_in, fps,
+                yield _episode(data[name], f"{path}:data/{name}", used, required, cameras, size, fps_in, fps,
                                grip_source, width_range, bool(ours)), _meta(data[name], name, i, task_name)
 
         write_episodes(out, attrs, episodes(), overwrite, summary, progress)
@@ -147,7 +156,7 @@ def _gripper_range(data, names) -> tuple[float, float]:
     return float(w.min()), float(w.max())
 
 
-def _episode(demo, where, used, required, camera, size, fps_in, fps, grip_source, width_range, ours) -> dict:
+def _episode(demo, where, used, required, cameras, size, fps_in, fps, grip_source, width_range, ours) -> dict:
     if "obs" not in demo:
         raise ImportFormatError(f"{where}: no 'obs' group (keys: {sorted(demo.keys())})")
     obs = demo["obs"]
@@ -159,8 +168,9 @@ def _episode(demo, where, used, required, camera, size, fps_in, fps, grip_source
         raise ImportFormatError(f"{where}: {n} frame(s); an episode needs at least 2")
     idx = resample_indices(n, fps_in, fps)
     out: dict[str, np.ndarray] = {}
-    if camera:
-        out["rgb"] = resize_frames(check_images(read(obs, camera, where), f"{where}/obs/{camera}")[idx], size)
+    if cameras:
+        out["rgb"] = stack_views([resize_frames(check_images(read(obs, c, where), f"{where}/obs/{c}")[idx], size)
+                                  for c in cameras], where)
     if "state" in used:
         if "djepa_state" in obs:
             out["state"] = read(obs, "djepa_state", where).astype(np.float32)[idx]
@@ -207,7 +217,10 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
     frame ahead, the last frame repeated, as robomimic writes it), `actions`, `states`, `rewards`
     (robosuite's sparse reward: 1 on the frames where the task's success check holds, recomputed from
     each recorded MuJoCo state; without states, 1 on a successful demo's last frame) and `dones`;
-    `mask/train` / `mask/valid` (at least one valid demo when there are two or more).
+    `mask/train` / `mask/valid` (at least one valid demo when there are two or more). A frame of
+    stacked views is split into one key per view (`view_names`): with the wrist camera
+    `obs/<camera_name>_image` and `obs/robot0_eye_in_hand_image`, both in `env_kwargs.camera_names`,
+    as robosuite's own two-camera files hold them.
 
     `env_args` names robosuite's robot class (`Panda`, ...) and environment where robosuite has the
     task (`lift` -> `Lift`, `stack` -> `Stack`, `door` -> `Door`), else our task name. robomimic keeps
@@ -222,10 +235,11 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
     meta = store.meta_table()
     a = store.attrs
     tasks = sorted(set(meta["task"].tolist()))
+    views = view_names(a.get("camera") or {}, camera_name, WRIST_CAMERA) if image_key == "rgb" else [camera_name]
     env_args = {"env_name": ROBOSUITE_ENVS.get(str(meta["task"][0]), str(meta["task"][0])),
                 "env_version": a.get("package_versions", {}).get("robosuite", ""),
                 "type": 1, "env_kwargs": {"robots": [_robosuite_robot(a.get("robot"))], "control_freq": a.get("fps"),
-                                           "camera_names": [camera_name]}}
+                                           "camera_names": views}}
     rewards_from = _reward_source(store, meta)
     rewards = _all_rewards(store, meta, rewards_from)
     with written_beside(out) as tmp:   # out.partial, moved into place on success, deleted on an error
@@ -243,8 +257,9 @@ def export_robomimic(store_path: str, out: str, *, image_key: str = "rgb", camer
                 for k in ("task", "variation", "seed", "scene_id"):
                     g.attrs[f"djepa_{k}"] = meta[k][i].item() if hasattr(meta[k][i], "item") else meta[k][i]
                 obs = {}
-                if image_key in keys:
-                    obs[f"{camera_name}_image"] = ep[image_key]
+                if image_key in keys:   # each stacked view under its own key (robosuite's camera names)
+                    for view, frames_v in zip(views, split_views(ep[image_key], len(views))):
+                        obs[f"{view}_image"] = frames_v
                 if "eef_pose" in ep:  # robosuite's names, for other tools
                     obs["robot0_eef_pos"] = ep["eef_pose"][:, :3].astype(np.float64)
                     q = ep["eef_pose"][:, 3:].astype(np.float64)
