@@ -100,6 +100,11 @@ class CEMPlanner:
         """The latent distance of the energy (the closed loop's goal test uses the same)."""
         return self.cfg.distance
 
+    @property
+    def view_weights(self) -> tuple[float, ...] | None:
+        """The energy's weight per view (`plan.view_weights`; the goal test uses the same)."""
+        return self.cfg.view_weights
+
     def act(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,
             generator: torch.Generator | None = None, rgb=None) -> PlanResult:
         """The closed loop's actor interface (`demojepa.imitate`): `plan` (the frame `rgb` is not used)."""
@@ -143,7 +148,7 @@ class CEMPlanner:
         (plus the proprioceptive term when `state_weight` > 0)."""
         actions = actions.to(self.device)
         z_pred = self.world_model.rollout(z_t, s_t, actions)[:, -1]
-        e = energy(z_pred, goal, self.cfg.distance)
+        e = energy(z_pred, goal, self.cfg.distance, self.cfg.view_weights)
         if self.cfg.state_weight > 0:
             s_t = torch.as_tensor(s_t, dtype=torch.float32, device=self.device).reshape(1, 7)
             s_final = integrate_states(s_t.expand(len(actions), 7), actions)[:, -1]

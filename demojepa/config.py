@@ -231,10 +231,9 @@ class PlanConfig(_Strict):
     freeze_rotation: bool = True    # plan translation and gripper only (V-JEPA 2-AC)
     warm_start: bool = False        # start M from the previous plan shifted by one step (MPC), not from 0
     state_weight: float = 0.0       # + w x state_distance(s_{t+H}, probe(goal)): the proprioceptive term (0: the paper)
-    # the gripper (cem.py): "search" samples dgripper with the rest (std init_std[6]); "branches": two CEM
-    # searches over the motion, keep (dgripper 0) / toggle at the first step (+-gripper_toggle: close if
-    # the measured fraction is below 0.25, else open), lower energy wins; "absolute": a closing target in
-    # [0, 1] per step, from the measured fraction with std gripper_std (the paper's deploy code: both)
+    view_weights: tuple[float, ...] | None = None   # per view of stacked views (encoder.views), in the energy and goal test (None: equal)
+    # the gripper (cem.py): "search": dgripper sampled with the rest; "branches": keep / toggle at the first
+    # step (+-gripper_toggle), lower energy wins; "absolute": a closing target in [0, 1] (the paper's code)
     gripper: Literal["search", "branches", "absolute"] = "search"
     gripper_toggle: float = 0.5     # |dgripper| of the toggling branch (recorded closes: 0.5-0.8 in one frame)
     gripper_std: float = 1.0        # "absolute": initial std of the closing target
@@ -253,6 +252,8 @@ class PlanConfig(_Strict):
             raise ValueError("gripper_range must contain 0")
         if self.state_weight < 0 or self.gripper_std <= 0:
             raise ValueError("state_weight must be >= 0 and gripper_std > 0")
+        if self.view_weights is not None and (min(self.view_weights) < 0 or sum(self.view_weights) <= 0):
+            raise ValueError(f"view_weights must be >= 0 with a positive sum, got {list(self.view_weights)}")
         if self.gripper == "branches" and not 0 < self.gripper_toggle <= self.gripper_range[1]:
             raise ValueError(f"gripper_toggle must be in (0, gripper_range[1] = {self.gripper_range[1]}]")
         return self

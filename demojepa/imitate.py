@@ -185,7 +185,7 @@ class RandomActor:
     """Actions drawn from the planner's initial distribution, no world model."""
 
     def __init__(self, planner: CEMPlanner):
-        self.planner, self.distance = planner, planner.cfg.distance
+        self.planner, self.distance, self.view_weights = planner, planner.cfg.distance, planner.cfg.view_weights
 
     def reset(self) -> None:
         pass
@@ -212,7 +212,8 @@ class Prompt:
 @dataclass(frozen=True)
 class MethodSpec:
     """A registered method of `djepa eval imitate`: `build(models, prompt) -> GoalSource`; `actor(models,
-    cfg, prompt) -> actor` (`reset()`, `act(z_t, s_t, goal, generator, rgb=frame) -> PlanResult`, `distance`), None for the
+    cfg, prompt) -> actor` (`reset()`, `act(z_t, s_t, goal, generator, rgb=frame) -> PlanResult`, `distance`,
+    `view_weights`), None for the
     CEM planner on the world model; `model` names the field of `demojepa.runs.Models` it needs (given
     by the evaluation's flag of that name), if any; `goals`: whether its goal source gives goals (a
     method without, `dp`, walks no demo: no epsilon, no goal index, no tracking of the goal's frame)."""
@@ -277,7 +278,7 @@ def _policy_actor(flag: str):
 
         loaded = models.policies[flag]
         extra = loaded.adapter.rollout_extra(prompt) if loaded.adapter is not None else None
-        return PolicyActor(loaded.policy, cfg.plan.distance, extra)
+        return PolicyActor(loaded.policy, cfg.plan.distance, extra, view_weights=cfg.plan.view_weights)
 
     return build
 
@@ -360,12 +361,12 @@ def step_limit(source_length: int, delta: int, cfg: ImitateConfig, walk: bool = 
     return limit
 
 
-def demo_motion(z_s: torch.Tensor, distance: str) -> float:
+def demo_motion(z_s: torch.Tensor, distance: str, view_weights: tuple[float, ...] | None = None) -> float:
     """The demo's typical latent motion per recorded frame: the median of d(z_k, z_{k+1}) over the
-    source video's latents (T, N, D), on the planner's distance: the scale epsilon lives on."""
+    source video's latents (T, N, D), on the planner's distance (and view weights): the scale epsilon lives on."""
     if len(z_s) < 2:
         raise ImitationError("the source demo has fewer than 2 frames")
-    return float(energy(z_s[1:], z_s[:-1], distance).median())
+    return float(energy(z_s[1:], z_s[:-1], distance, view_weights).median())
 
 
 def check_epsilon(epsilon: float, motion: float, distance: str) -> None:
@@ -378,10 +379,11 @@ def check_epsilon(epsilon: float, motion: float, distance: str) -> None:
                              f"{hint}, or calibrate it per demo with imitate.epsilon_scale")
 
 
-def demo_epsilon(z_s: torch.Tensor, cfg: ImitateConfig, distance: str) -> tuple[float, float]:
+def demo_epsilon(z_s: torch.Tensor, cfg: ImitateConfig, distance: str,
+                 view_weights: tuple[float, ...] | None = None) -> tuple[float, float]:
     """(epsilon, motion) for a source demo's latents: `epsilon_scale` x its latent motion per frame
     when calibrated per demo, else the fixed `epsilon`."""
-    motion = demo_motion(z_s, distance)
+    motion = demo_motion(z_s, distance, view_weights)
     return (cfg.epsilon_scale * motion if cfg.epsilon_scale > 0 else cfg.epsilon), motion
 
 
@@ -414,7 +416,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
             arm.execute(action)
             rgb, s = arm.observe()
             z_next = encode(rgb)
-            D = None if goal is None else float(energy(z_next, goal, actor.distance))
+            D = None if goal is None else float(energy(z_next, goal, actor.distance, actor.view_weights))
             waited += 1
             advanced = D is not None and (D < epsilon or (cfg.patience > 0 and waited >= cfg.patience))
             if advanced:

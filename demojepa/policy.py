@@ -254,15 +254,16 @@ class PolicyActor:
     """The closed loop's actor for a `DiffusionPolicy`: keeps the last `obs_frames` observations
     (latents, or frames with `vision: pixels`), predicts a chunk when the previous one's first
     `execute` actions are spent, returns one action per call.
-    `distance` is the latent distance of the loop's goal test (Demo-DP's goal index advances as the
+    `distance` (and `view_weights`) is the latent distance of the loop's goal test (Demo-DP's goal index advances as the
     planner's does). `extra(z_t) -> (extra_tokens, extra_dim)`: the condition tokens of a policy with
     an adapter (XSkill's predicted skill, VPP's predictive features), computed once per chunk."""
 
     def __init__(self, policy: DiffusionPolicy, distance: str = "l1",
-                 extra: Callable[[torch.Tensor], torch.Tensor] | None = None):
+                 extra: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                 view_weights: tuple[float, ...] | None = None):
         if bool(policy.cfg.extra_tokens) != (extra is not None):
             raise ValueError("a policy with extra condition tokens needs its adapter (and only such a policy)")
-        self.policy, self.distance, self.extra = policy, distance, extra
+        self.policy, self.distance, self.extra, self.view_weights = policy, distance, extra, view_weights
         self.reset()
 
     def reset(self) -> None:

@@ -250,12 +250,29 @@ def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta
     raise ValueError(f"unknown latent loss {kind!r} (l1, smooth_l1)")
 
 
-def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1") -> torch.Tensor:
+def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1",
+           view_weights: tuple[float, ...] | None = None) -> torch.Tensor:
     """Energy (latent distance) per sequence over tokens and channels: mean |z_pred - goal| (`l1`,
-    V-JEPA 2-AC and the paper) or mean (z_pred - goal)^2 (`l2`); (..., N, D) against (N, D) -> (...)."""
+    V-JEPA 2-AC and the paper) or mean (z_pred - goal)^2 (`l2`); (..., N, D) against (N, D) -> (...).
+    `view_weights` (one per view of a frame of stacked views, `encoder.views`, whose latents lie side
+    by side in the channels) weighs each view's channels, normalised to mean 1: None or equal weights
+    are the plain mean."""
     diff = z_pred - goal
     if kind == "l1":
-        return diff.abs().mean(dim=(-2, -1))
-    if kind == "l2":
-        return diff.square().mean(dim=(-2, -1))
-    raise ValueError(f"unknown energy {kind!r} (l1, l2)")
+        d = diff.abs()
+    elif kind == "l2":
+        d = diff.square()
+    else:
+        raise ValueError(f"unknown energy {kind!r} (l1, l2)")
+    if view_weights is None or len(set(view_weights)) == 1:
+        return d.mean(dim=(-2, -1))
+    return (d * view_channel_weights(view_weights, d.shape[-1]).to(d)).mean(dim=(-2, -1))
+
+
+def view_channel_weights(view_weights: tuple[float, ...], dim: int) -> torch.Tensor:
+    """(dim,) channel weights of `energy`: each view's weight over its dim / views channels, mean 1."""
+    v = len(view_weights)
+    if dim % v:
+        raise ValueError(f"plan.view_weights has {v} weights, but the latents' {dim} channels are not {v} views")
+    w = torch.tensor(view_weights, dtype=torch.float32)
+    return (w * v / w.sum()).repeat_interleave(dim // v)

@@ -48,6 +48,29 @@ def test_cem_finds_the_minimum_of_a_quadratic_energy():
     assert torch.allclose(res2.actions.sum(0)[:3], a_star[:3], atol=3e-3)
 
 
+def test_view_weights_choose_which_view_the_energy_and_the_plan_follow():
+    """Two views side by side in the channels (3 + 3 of DIM): a goal whose first view shows one
+    action and second view another; CEM follows the view that `plan.view_weights` weighs."""
+    wm = LinearWorldModel(seed=1)
+    z_t = torch.zeros(N_TOK, DIM)
+    a_one = torch.tensor([0.015, -0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
+    a_two = torch.tensor([-0.01, 0.02, 0.01, 0.0, 0.0, 0.0, 0.0])
+    goal = torch.cat([wm.effect(a_one)[:, :3], wm.effect(a_two)[:, 3:]], dim=1)
+    d = torch.randn(5, N_TOK, DIM, generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(energy(d, goal, "l1", (2.0, 2.0)), energy(d, goal, "l1"))     # equal: the plain mean
+    assert torch.allclose(energy(d, goal, "l1", (1.0, 3.0)), energy(d, goal, "l1", (2.0, 6.0)))  # scale-free
+    assert torch.allclose(energy(d, goal, "l1", (1.0, 0.0)), (d - goal)[..., :3].abs().mean(dim=(-2, -1)))  # one view alone
+    with pytest.raises(ValueError, match="not 4 views"):
+        energy(d, goal, "l1", (1.0, 1.0, 1.0, 2.0))
+    with pytest.raises(ValueError, match="view_weights"):
+        PlanConfig(view_weights=(1.0, -1.0))
+    base = dict(horizon=1, samples=200, elites=20, iterations=8, init_std=(0.02, 0.02, 0.02, 0.0, 0.0, 0.0, 0.0))
+    for weights, target in (((1.0, 0.0), a_one), ((0.0, 1.0), a_two)):
+        res = CEMPlanner(PlanConfig(**base, view_weights=weights), wm).plan(z_t, torch.zeros(7), goal,
+                                                                           torch.Generator().manual_seed(0))
+        assert torch.allclose(res.actions[0, :3], target[:3], atol=3e-3), (weights, res.actions)
+
+
 def test_two_branch_gripper_picks_keep_or_toggle_by_energy_and_plans_the_motion():
     """`gripper: branches`: with a goal reached by moving *and* closing, the toggling branch (close:
     the gripper is open) wins and its motion is planned; with a goal reached by moving only, keep

@@ -237,7 +237,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
         with torch.inference_mode():
             return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
 
-    eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance)
+    eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance, cfg.plan.view_weights)
     rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg, prompt), len(src), delta, cfg.imitate,
                       seed=ctx.seed + job.pair, epsilon=eps)
     target_states = pairs.target.frames("state", ts.start, ts.stop)           # the paired recording's (T, 7)
@@ -330,7 +330,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
         ss = source.episode_slice(jobs[0].source_episode)
         with torch.inference_mode():
             z_s = st["models"].encoder.latents(torch.from_numpy(source.frames("rgb", ss.start, ss.stop))[None])[0]
-        check_epsilon(cfg.imitate.epsilon, demo_motion(z_s, cfg.plan.distance), cfg.plan.distance)
+        check_epsilon(cfg.imitate.epsilon, demo_motion(z_s, cfg.plan.distance, cfg.plan.view_weights), cfg.plan.distance)
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

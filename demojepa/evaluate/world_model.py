@@ -83,6 +83,8 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
                      device: torch.device | None = None,
                      progress: Callable[[int, int], None] | None = None) -> dict:
     device = device or torch.device("cpu")
+    plan_cfg = plan_cfg or PlanConfig()
+    vw = plan_cfg.view_weights   # the energy's view weights: the rankings below score what CEM scores
     encoder, wm, meta = load_world_model(checkpoint, device)
     with EpisodeStore.open(store) as s:
         robot, camera = s.attrs.get("robot"), s.attrs.get("camera")
@@ -137,7 +139,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             near[:, :3] += (near_mm * 1e-3 * direction / direction.norm(dim=1, keepdim=True)).to(device)
             cand = torch.cat([rec, pool[pick], near], dim=0)[:, None]   # (1 + M + M', 1, 7)
             pred = wm.rollout(h[row].to(device), states[row].to(device), cand)[:, 0]
-            e = energy(pred, h[row + 1].to(device))
+            e = energy(pred, h[row + 1].to(device), view_weights=vw)
             e_other, e_near = e[1:1 + len(pick)], e[1 + len(pick):]
             wins += int((e[0] < e_other).sum())
             total += len(pick)
@@ -147,9 +149,9 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             if progress and j % 16 == 0:
                 progress(len(rows) + j, 2 * len(rows))
         probe = probe_errors(wm, h, states, device) if wm.state_probe is not None else None
-        gripper = gripper_sensitivity(wm, h, states, actions, offsets, [tasks[e] for e in episodes], device)
+        gripper = gripper_sensitivity(wm, h, states, actions, offsets, [tasks[e] for e in episodes], device,
+                                      view_weights=vw)
 
-        plan_cfg = plan_cfg or PlanConfig()
         # windows hold steps + 1 frames of one episode, so a goal H <= steps ahead stays inside it
         planning = plan_to_recorded(wm, h, states, actions, rows, plan_cfg, plan_windows, rng, device,
                                     camera_directions(camera)) \
@@ -174,7 +176,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
 
 
 def gripper_sensitivity(wm, h, states, actions, offsets, episode_tasks: list[str], device,
-                        min_change: float = 0.1) -> dict:
+                        min_change: float = 0.1, view_weights: tuple[float, ...] | None = None) -> dict:
     """Does the energy see the gripper? Every held-out transition whose recorded gripper changes by
     more than `min_change` (closing fraction per frame): the recorded action's energy to the true
     next frame against the same action with the gripper held (dgripper 0). Per task: how often the
@@ -192,7 +194,7 @@ def gripper_sensitivity(wm, h, states, actions, offsets, episode_tasks: list[str
             cand = torch.stack([rec, held], dim=1).flatten(0, 1)[:, None]      # (2T, 1, 7): each recorded, then held
             pred = wm.rollout(h[r].to(device).repeat_interleave(2, 0), states[r].to(device).repeat_interleave(2, 0),
                               cand)[:, 0].unflatten(0, (len(rows), 2))          # (T, 2, N, D)
-            e = energy(pred, h[r + 1].to(device)[:, None])                      # (T, 2)
+            e = energy(pred, h[r + 1].to(device)[:, None], view_weights=view_weights)   # (T, 2)
             per_task.setdefault(task, []).extend((e[:, 1] - e[:, 0]).cpu().tolist())
     return {"min_change": min_change,
             "tasks": {t: {"transitions": len(m), "fraction_recorded_lower": float(np.mean(np.array(m) > 0)),
