@@ -11,7 +11,8 @@
 #   DATA_CONFIG=configs/data/workspace_twin_full.yaml VIEWS=2 bash scripts/closed_loop.sh runs/tf   the twin
 #       at full resolution (each view 128 px, encoded alone: encoder.views)
 #   DATA_CONFIG=configs/data/workspace_wrist.yaml VIEWS=2 bash scripts/closed_loop.sh runs/wr   the workspace
-#       camera with the arm's eye-in-hand camera below it (each view 128 px, encoded alone)
+#       camera with the arm's eye-in-hand camera below it (each view 128 px, encoded alone; measured: the
+#       world model sees the grasp but steers the arm worse, README "the wrist camera, end to end")
 #
 # Data: the Panda through the workspace camera (configs/data/workspace.yaml): DEMOS planner demos and
 # PLAY task-agnostic play episodes (noisy replays, reaches, pushes, grasp attempts) per task, in the
