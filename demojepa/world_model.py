@@ -269,6 +269,13 @@ def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1",
     return (d * view_channel_weights(view_weights, d.shape[-1]).to(d)).mean(dim=(-2, -1))
 
 
+def check_view_weights(view_weights: tuple[float, ...] | None, views: int) -> None:
+    """`plan.view_weights` must give one weight per view the encoder encodes (`encoder.views`)."""
+    if view_weights is not None and len(view_weights) != views:
+        raise ValueError(f"plan.view_weights has {len(view_weights)} weight(s), but the encoder encodes {views} "
+                         f"view(s) per frame (encoder.views)")
+
+
 def view_channel_weights(view_weights: tuple[float, ...], dim: int) -> torch.Tensor:
     """(dim,) channel weights of `energy`: each view's weight over its dim / views channels, mean 1."""
     v = len(view_weights)

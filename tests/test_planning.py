@@ -286,3 +286,5 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     assert res.exit_code != 0 and "no pairs" in res.output
     res = runner.invoke(app, [*args[:-5], "--set", "imitate.max_steps=2", "-o", str(tmp_path / "z")])
     assert res.exit_code != 0 and "unreachable" in res.output
+    res = runner.invoke(app, [*args, "--set", "plan.view_weights=[1,0.25]", "-o", str(tmp_path / "v")])
+    assert res.exit_code != 0 and "encodes 1 view" in res.output and not (tmp_path / "v").exists()

@@ -180,6 +180,7 @@ def test_cli_train_and_eval(store, tmp_path):
     ev = json.loads(res.stdout[res.stdout.index("{"):])
     assert ev["held_out"] == "validation split" and [r["step"] for r in ev["rollout"]] == [1, 2]
     assert all(r["copy_last"] > 0 and r["error"] > 0 for r in ev["rollout"])
+    assert ev["per_view"] is None   # one view (stacked views: each view's ratio per step)
     assert 0 <= ev["action_sensitivity"]["fraction_recorded_lower"] <= 1
     assert set(ev["gripper_sensitivity"]["tasks"]) == {"push_button", "pick_and_lift"}   # both close the gripper
     for g in ev["gripper_sensitivity"]["tasks"].values():   # transitions where the gripper moves, per task

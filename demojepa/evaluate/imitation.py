@@ -31,6 +31,7 @@ from demojepa.data import DataError
 from demojepa.evaluate.report import SUITES, summarise, write_reports
 from demojepa.imitate import METHODS, ImitationError, check_epsilon, demo_motion, step_limit
 from demojepa.runs import POLICY_METHODS, Models
+from demojepa.world_model import check_view_weights
 
 SUITE_ALIASES = {"grounding": ("grounding",), "bridging": ("bridging",), "zeroshot": ("zero_shot",),
                  "zero_shot": ("zero_shot",), "all": SUITES}
@@ -316,6 +317,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
     # load (and check) the models here, once: mismatched stages fail before any rollout, and the
     # in-process pool of `workers = 1` reuses them
     st = _worker_state(ctx)
+    check_view_weights(cfg.plan.view_weights, st["models"].encoder.cfg.views)
     delta, split = predictor_delta_and_split(st["models"], cfg)
     jobs = held_out_jobs(st["pairs"], st["models"].wm_meta, split, suites, methods, episodes, tasks, videos)
     check_policies(st["models"], jobs, split)

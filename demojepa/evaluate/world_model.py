@@ -35,7 +35,7 @@ from demojepa.config import PlanConfig
 from demojepa.data import DataError, StoreFrames
 from demojepa.latents import encode_source
 from demojepa.runs import load_world_model
-from demojepa.world_model import energy
+from demojepa.world_model import check_view_weights, energy
 from pipelines.store import EpisodeStore
 
 
@@ -86,6 +86,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     plan_cfg = plan_cfg or PlanConfig()
     vw = plan_cfg.view_weights   # the energy's view weights: the rankings below score what CEM scores
     encoder, wm, meta = load_world_model(checkpoint, device)
+    check_view_weights(vw, encoder.cfg.views)
     with EpisodeStore.open(store) as s:
         robot, camera = s.attrs.get("robot"), s.attrs.get("camera")
         tasks = [str(t) for t in s.meta_table()["task"]]
@@ -111,18 +112,26 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
 
     err = np.zeros(steps)
     copy = np.zeros(steps)
+    V = encoder.cfg.views             # stacked views: their channels side by side in the latents
+    err_v, copy_v = np.zeros((V, steps)), np.zeros((V, steps))
     with torch.inference_mode():
         for i in range(0, len(rows), 32):
             r = torch.as_tensor(rows[i:i + 32])
             idx = r[:, None] + torch.arange(steps + 1)[None]
             hw, sw, aw = h[idx].to(device), states[idx].to(device), actions[idx].to(device)
             pred = wm.rollout(hw[:, 0], sw[:, 0], aw[:, :steps])             # every window at once
-            err += (pred - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
-            copy += (hw[:, :1] - hw[:, 1:]).abs().mean(dim=(2, 3)).sum(0).cpu().numpy()
+            e_abs, c_abs = (pred - hw[:, 1:]).abs(), (hw[:, :1] - hw[:, 1:]).abs()
+            err += e_abs.mean(dim=(2, 3)).sum(0).cpu().numpy()
+            copy += c_abs.mean(dim=(2, 3)).sum(0).cpu().numpy()
+            for v, (ev, cv) in enumerate(zip(e_abs.chunk(V, dim=-1), c_abs.chunk(V, dim=-1))):
+                err_v[v] += ev.mean(dim=(2, 3)).sum(0).cpu().numpy()
+                copy_v[v] += cv.mean(dim=(2, 3)).sum(0).cpu().numpy()
             if progress:
                 progress(min(i + 32, len(rows)), 2 * len(rows))
         err /= len(rows)
         copy /= len(rows)
+        err_v /= len(rows)
+        copy_v /= len(rows)
 
         # action sensitivity on one-step transitions: the recorded action's energy (to the true next
         # frame) against real actions of other transitions, and against itself moved `near_mm` in a
@@ -163,6 +172,10 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     return {"checkpoint": str(checkpoint), "store": str(store), "held_out": held_out,
             "episodes": len(episodes), "windows": int(len(rows)), "rollout": per_step,
             "mean_ratio": float(np.mean([p["ratio"] for p in per_step])),
+            # per view of a stacked-view frame (top to bottom): error / copy-last per step, and how far
+            # its latents move per step (copy-last L1 at step 1: the view that moves most dominates the energy)
+            "per_view": [{"view": v, "ratio": (err_v[v] / np.maximum(copy_v[v], 1e-12)).tolist(),
+                          "copy_last_1": float(copy_v[v, 0])} for v in range(V)] if V > 1 else None,
             "action_sensitivity": {"fraction_recorded_lower": wins / max(total, 1), "comparisons": total,
                                    "median_energy_ratio": float(np.median(ratios)) if ratios else float("nan"),
                                    "candidates": 1 + random_actions,
