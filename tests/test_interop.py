@@ -303,6 +303,9 @@ def test_a_wrist_camera_exports_one_key_per_view_and_imports_back_stacked(tmp_pa
                    camera="observation.images.front,observation.images.wrist")
     lr = EpisodeStore.open(str(tmp_path / "lr.zarr")).frames("rgb")
     assert lr.shape == rgb.shape and np.abs(lr.astype(float) - rgb).mean() < 6.0   # H.264 at crf 18
+    export_lerobot(str(path), str(tmp_path / "novideo"), image_key="depth")   # no such images: states only
+    info = json.loads((tmp_path / "novideo/meta/info.json").read_text())
+    assert info["video_path"] is None and not any(f["dtype"] == "video" for f in info["features"].values())
 
 
 def test_bad_inputs_are_clear_errors_and_leave_only_whole_episodes(tmp_path):

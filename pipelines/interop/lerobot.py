@@ -226,7 +226,8 @@ def export_lerobot(store_path: str, out: str, *, image_key: str = "rgb", camera_
                 row = {"episode_index": e, "tasks": [str(meta["task"][e])], "length": n,
                        "data/chunk_index": data_chunk, "data/file_index": data_file,
                        "dataset_from_index": index, "dataset_to_index": index + n}
-                for (vkey, video), frames_v in zip(videos.items(), split_views(ep[image_key], len(videos))):
+                parts = split_views(ep[image_key], len(videos)) if videos else []
+                for (vkey, video), frames_v in zip(videos.items(), parts):
                     c, f_, t_from, t_to = video.add_episode(frames_v)
                     row.update({f"videos/{vkey}/chunk_index": c, f"videos/{vkey}/file_index": f_,
                                 f"videos/{vkey}/from_timestamp": t_from, f"videos/{vkey}/to_timestamp": t_to})
