@@ -59,6 +59,8 @@ def test_view_weights_choose_which_view_the_energy_and_the_plan_follow():
     d = torch.randn(5, N_TOK, DIM, generator=torch.Generator().manual_seed(0))
     assert torch.allclose(energy(d, goal, "l1", (2.0, 2.0)), energy(d, goal, "l1"))     # equal: the plain mean
     assert torch.allclose(energy(d, goal, "l1", (1.0, 3.0)), energy(d, goal, "l1", (2.0, 6.0)))  # scale-free
+    first, second = ((d - goal)[..., :3].abs().mean(dim=(-2, -1)), (d - goal)[..., 3:].abs().mean(dim=(-2, -1)))
+    assert torch.allclose(energy(d, goal, "l1", (1.0, 3.0)), (0.5 * first + 1.5 * second) / 2)   # weights, mean 1
     assert torch.allclose(energy(d, goal, "l1", (1.0, 0.0)), (d - goal)[..., :3].abs().mean(dim=(-2, -1)))  # one view alone
     with pytest.raises(ValueError, match="not 4 views"):
         energy(d, goal, "l1", (1.0, 1.0, 1.0, 2.0))

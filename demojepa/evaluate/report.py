@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from demojepa.config import SplitConfig
+from pipelines.actions import SHUT
 
 SUITES = ("grounding", "bridging", "zero_shot")
 
@@ -85,10 +86,9 @@ def _rate(rs: list[dict]) -> dict:
 def _closest(rs: list[dict]) -> dict:
     """From each rollout's `closest_approach` (`evaluate.tracking.closest_approach`), its nearest task object:
     `closest_mm` the median distance (mm) over rollouts, `shut_at_closest` how many rollouts had the
-    gripper shut (`evaluate.tracking.SHUT`) there; and from `first_shut`, `shut_early` how many shut it while
+    gripper shut (`pipelines.actions.SHUT`) there; and from `first_shut`, `shut_early` how many shut it while
     the goal's recording frame still showed it open; {} for rollouts without the field (a task
     without objects)."""
-    from demojepa.evaluate.tracking import SHUT
 
     nearest = [min(r["closest_approach"].values(), key=lambda c: c["mm"]) for r in rs if r.get("closest_approach")]
     if not nearest:

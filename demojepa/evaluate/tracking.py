@@ -12,8 +12,6 @@ import numpy as np
 from demojepa.imitate import StepLog, matched_target_frame
 from pipelines.actions import SHUT
 
-__all__ = ["SHUT", "closest_approach", "first_shut", "tracking"]
-
 def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarray, delta: int,
              ray: np.ndarray | None = None) -> dict:
     """How closely the arm followed the paired target recording in space, a diagnostic independent

@@ -28,6 +28,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from pipelines.actions import SHUT
 from pipelines.camera import CameraSpec
 
 GRIP_PERIODS = 2  # recorded-frame periods the gripper probe waits after toggling (a close takes 0.4-0.6 s)
@@ -70,7 +71,6 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
     one compares cameras on the same scenes). See the module docstring. Raises `StoreError` / `ValueError`
     naming the problem (no demos, a task the store lacks, a store without states to drive to)."""
     from demojepa.config import ImitateConfig
-    from demojepa.evaluate.tracking import SHUT
     from demojepa.imitate import TargetArm
     from pipelines.episode import SceneCache
     from pipelines.store import EpisodeStore, StoreError
@@ -160,7 +160,6 @@ def _gripper_probe(arm, embed: Callable[[np.ndarray], np.ndarray], out: dict[str
     """Append to `out` the latent change of toggling the gripper (close when open, else open) for
     GRIP_PERIODS periods in place (`toggle`), and of holding it as long (`hold`); the arm, its latch
     and the scene are left as they were."""
-    from demojepa.evaluate.tracking import SHUT
 
     rgb0, s0 = arm.observe()
     z0, saved, latch = embed(rgb0), arm.sim.get_state(), arm.gripper

@@ -110,8 +110,6 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     windows = windows[np.sort(rng.choice(len(windows), size=min(max_windows, len(windows)), replace=False))]
     rows = np.array([offsets[e] + s for e, s in windows])
 
-    err = np.zeros(steps)
-    copy = np.zeros(steps)
     V = encoder.cfg.views             # stacked views: their channels side by side in the latents
     err_v, copy_v = np.zeros((V, steps)), np.zeros((V, steps))
     with torch.inference_mode():
@@ -121,17 +119,14 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             hw, sw, aw = h[idx].to(device), states[idx].to(device), actions[idx].to(device)
             pred = wm.rollout(hw[:, 0], sw[:, 0], aw[:, :steps])             # every window at once
             e_abs, c_abs = (pred - hw[:, 1:]).abs(), (hw[:, :1] - hw[:, 1:]).abs()
-            err += e_abs.mean(dim=(2, 3)).sum(0).cpu().numpy()
-            copy += c_abs.mean(dim=(2, 3)).sum(0).cpu().numpy()
             for v, (ev, cv) in enumerate(zip(e_abs.chunk(V, dim=-1), c_abs.chunk(V, dim=-1))):
                 err_v[v] += ev.mean(dim=(2, 3)).sum(0).cpu().numpy()
                 copy_v[v] += cv.mean(dim=(2, 3)).sum(0).cpu().numpy()
             if progress:
                 progress(min(i + 32, len(rows)), 2 * len(rows))
-        err /= len(rows)
-        copy /= len(rows)
         err_v /= len(rows)
         copy_v /= len(rows)
+        err, copy = err_v.mean(0), copy_v.mean(0)   # the views are equally wide: the mean over all channels
 
         # action sensitivity on one-step transitions: the recorded action's energy (to the true next
         # frame) against real actions of other transitions, and against itself moved `near_mm` in a
