@@ -8,8 +8,7 @@ value of the wrong type is an error that names the field (`encoder.depth: ...`).
 - `paper` — the paper's tables (crop 256, patch 16, tubelet 2, 8 context frames at 5 fps, predictor
   depth 24 / width 1024 / 16 heads, frame-causal, AdamW 4.25e-4, 15 warm-up epochs, wd 0.04).
 
-`load_config("tiny")` reads a preset; `load_config("path/to/file.yaml")` a file of your own; both
-accept dotted overrides (`{"stage0.steps": 50}`), validated the same way.
+`load_config("tiny")` reads a preset, `load_config("my.yaml")` a file; both take dotted overrides.
 """
 
 from __future__ import annotations
@@ -25,6 +24,11 @@ __all__ = ["ConfigError", "DemoJepaConfig", "load_config", "with_new_defaults"]
 
 PRESET_DIR = Path(__file__).resolve().parents[1] / "configs" / "model"
 PRESETS = ("tiny", "base", "paper")
+
+
+def _check_view_weights(w: tuple[float, ...] | None) -> None:
+    if w is not None and (min(w) < 0 or sum(w) <= 0):
+        raise ValueError(f"view_weights must be >= 0 with a positive sum, got {list(w)}")
 
 
 class _Strict(Config):
@@ -48,10 +52,9 @@ class EncoderConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self):
-        if self.img_size % self.patch_size:
-            raise ValueError(f"img_size ({self.img_size}) must be a multiple of patch_size ({self.patch_size})")
-        if self.embed_dim % self.heads:
-            raise ValueError(f"embed_dim ({self.embed_dim}) must be divisible by heads ({self.heads})")
+        if self.img_size % self.patch_size or self.embed_dim % self.heads:
+            raise ValueError(f"img_size ({self.img_size}) must be a multiple of patch_size ({self.patch_size}), "
+                             f"embed_dim ({self.embed_dim}) of heads ({self.heads})")
         if (self.embed_dim // self.heads) < 6 or self.views < 1:
             raise ValueError("need embed_dim / heads >= 6 (3-D RoPE: two channels per axis) and views >= 1")
         return self
@@ -80,12 +83,10 @@ class OptimConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self):
-        if self.batch_size < 1:
-            raise ValueError("batch_size must be >= 1")
+        if self.batch_size < 1 or self.lr <= 0 or self.min_lr < 0:
+            raise ValueError("need batch_size >= 1, lr > 0 and min_lr >= 0")
         if self.total <= 0 or not 0 <= self.warmup < self.total:
             raise ValueError(f"need total > 0 and 0 <= warmup < total, got total={self.total}, warmup={self.warmup}")
-        if self.lr <= 0 or self.min_lr < 0:
-            raise ValueError("lr must be > 0 and min_lr >= 0")
         return self
 
 
@@ -105,12 +106,10 @@ class PretrainConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self):
-        if not 0 <= self.image_prob <= 1:
-            raise ValueError("image_prob must be in [0, 1]")
+        if not 0 <= self.image_prob <= 1 or self.predictor_dim % self.predictor_heads:
+            raise ValueError("image_prob must be in [0, 1] and predictor_dim divisible by predictor_heads")
         if not 0 < self.mask_scale[0] <= self.mask_scale[1] < 1:
             raise ValueError("mask_scale must satisfy 0 < lo <= hi < 1")
-        if self.predictor_dim % self.predictor_heads:
-            raise ValueError("predictor_dim must be divisible by predictor_heads")
         return self
 
 
@@ -146,6 +145,7 @@ class Stage0Config(_Strict):
     smooth_l1_beta: float = 0.05
     probe_weight: float = 1.0       # weight of the state probe's loss (world_model.state_probe)
     cache_latents: bool = True      # encode the store once (frozen E, no augmentation); off for big stores
+    view_weights: tuple[float, ...] | None = None   # per view of stacked views in the latent losses (None: equal)
     optim: OptimConfig = OptimConfig()
 
     @model_validator(mode="after")
@@ -156,6 +156,7 @@ class Stage0Config(_Strict):
             raise ValueError(f"rollout_steps must be in [1, frames - 1], got {self.rollout_steps}")
         if self.probe_weight < 0:
             raise ValueError("probe_weight must be >= 0")
+        _check_view_weights(self.view_weights)
         return self
 
 
@@ -252,8 +253,7 @@ class PlanConfig(_Strict):
             raise ValueError("gripper_range must contain 0")
         if self.state_weight < 0 or self.gripper_std <= 0:
             raise ValueError("state_weight must be >= 0 and gripper_std > 0")
-        if self.view_weights is not None and (min(self.view_weights) < 0 or sum(self.view_weights) <= 0):
-            raise ValueError(f"view_weights must be >= 0 with a positive sum, got {list(self.view_weights)}")
+        _check_view_weights(self.view_weights)
         if self.gripper == "branches" and not 0 < self.gripper_toggle <= self.gripper_range[1]:
             raise ValueError(f"gripper_toggle must be in (0, gripper_range[1] = {self.gripper_range[1]}]")
         return self

@@ -194,20 +194,21 @@ class WorldModel(nn.Module):
         return self._readout(x[:, None, COND_TOKENS:], z[:, None])[:, 0]
 
     def losses(self, h: torch.Tensor, s: torch.Tensor, a: torch.Tensor, rollout_steps: int,
-               kind: str = "l1", beta: float = 0.05) -> dict[str, torch.Tensor]:
+               kind: str = "l1", beta: float = 0.05,
+               view_weights: tuple[float, ...] | None = None) -> dict[str, torch.Tensor]:
         """Teacher-forcing and rollout losses on a window. h (B, T, N, D) layer-normed target
         latents, s, a (B, T, 7). Teacher forcing predicts frames 1..T-1 from the true frames
         0..T-2; the rollout starts at frame 0 and feeds its own predictions for `rollout_steps` steps
-        (recorded states and actions, as V-JEPA 2-AC). `kind`: see `latent_loss`."""
+        (recorded states and actions, as V-JEPA 2-AC). `kind`, `view_weights`: see `latent_loss`."""
         T = h.shape[1]
         z_tf = self(h[:, :T - 1], s[:, :T - 1], a[:, :T - 1])
-        out = {"tf": latent_loss(z_tf, h[:, 1:], kind, beta)}
+        out = {"tf": latent_loss(z_tf, h[:, 1:], kind, beta, view_weights)}
         if rollout_steps > 1:
             seq = torch.cat([h[:, :1], z_tf[:, :1]], dim=1)
             for n in range(1, rollout_steps):
                 nxt = self(seq, s[:, :n + 1], a[:, :n + 1])[:, -1:]
                 seq = torch.cat([seq, nxt], dim=1)
-            out["rollout"] = latent_loss(seq[:, 1:], h[:, 1:rollout_steps + 1], kind, beta)
+            out["rollout"] = latent_loss(seq[:, 1:], h[:, 1:rollout_steps + 1], kind, beta, view_weights)
         return out
 
     def probe_loss(self, h: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
@@ -239,15 +240,20 @@ class WorldModel(nn.Module):
         return torch.stack(out, dim=1)
 
 
-def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta: float = 0.05) -> torch.Tensor:
+def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta: float = 0.05,
+                view_weights: tuple[float, ...] | None = None) -> torch.Tensor:
     """Mean L1 (V-JEPA 2-AC) or smooth L1: quadratic below `beta`, L1 above. Most patch latents do
     not change between frames; under plain L1 their sign-noise gradients drown the few moving
-    tokens' signal in small runs, the quadratic core silences them."""
-    if kind == "l1":
-        return (pred - target).abs().mean()
-    if kind == "smooth_l1":
+    tokens' signal in small runs, the quadratic core silences them. `view_weights` (stacked views,
+    `stage0.view_weights`) weighs each view's channels as `energy` does: None or equal = the mean."""
+    if kind not in ("l1", "smooth_l1"):
+        raise ValueError(f"unknown latent loss {kind!r} (l1, smooth_l1)")
+    if view_weights is None or len(set(view_weights)) == 1:
+        if kind == "l1":
+            return (pred - target).abs().mean()
         return F.smooth_l1_loss(pred, target, beta=beta)
-    raise ValueError(f"unknown latent loss {kind!r} (l1, smooth_l1)")
+    d = (pred - target).abs() if kind == "l1" else F.smooth_l1_loss(pred, target, beta=beta, reduction="none")
+    return (d * view_channel_weights(view_weights, d.shape[-1]).to(d)).mean()
 
 
 def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1",
@@ -269,10 +275,11 @@ def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1",
     return (d * view_channel_weights(view_weights, d.shape[-1]).to(d)).mean(dim=(-2, -1))
 
 
-def check_view_weights(view_weights: tuple[float, ...] | None, views: int) -> None:
-    """`plan.view_weights` must give one weight per view the encoder encodes (`encoder.views`)."""
+def check_view_weights(view_weights: tuple[float, ...] | None, views: int, name: str = "plan.view_weights") -> None:
+    """`plan.view_weights` (or `stage0.view_weights`, `name`) must give one weight per view the encoder
+    encodes (`encoder.views`)."""
     if view_weights is not None and len(view_weights) != views:
-        raise ValueError(f"plan.view_weights has {len(view_weights)} weight(s), but the encoder encodes {views} "
+        raise ValueError(f"{name} has {len(view_weights)} weight(s), but the encoder encodes {views} "
                          f"view(s) per frame (encoder.views)")
 
 

@@ -140,6 +140,11 @@ def test_bad_input_is_named(store, cfg, encoder_run, tmp_path):
         d.append_episode(ep, meta)
     with pytest.raises(DataError, match="no 'action'"):
         train_stage0(str(src), cfg, tmp_path / "x", encoder_run[0])
+    # loss weights for two views on a one-view encoder: named before anything is written
+    with pytest.raises(ValueError, match=r"stage0\.view_weights has 2 weight\(s\), but the encoder encodes 1"):
+        train_stage0(store, load_config("tiny", {**SMALL, "stage0.view_weights": [1.0, 0.25]}), tmp_path / "w",
+                     encoder_run[0])
+    assert not (tmp_path / "w").exists()
     # frames of another size than the encoder's
     big = load_config("tiny", {**SMALL, "encoder.img_size": 128})
     with pytest.raises(ValueError, match="expects 128x128"):

@@ -8,7 +8,7 @@ from demojepa.config import ConfigError, load_config
 from demojepa.encoder import VisionTransformer
 from demojepa.encoder_io import load_encoder, load_vjepa2, save_vjepa2
 from demojepa.vjepa import VJEPA, tube_masks
-from demojepa.world_model import WorldModel, frame_causal_mask, integrate_states
+from demojepa.world_model import WorldModel, frame_causal_mask, integrate_states, latent_loss
 from pipelines.actions import actions_from_states, apply_action
 
 SMALL = {"encoder.img_size": 64, "encoder.embed_dim": 48, "encoder.depth": 2, "encoder.heads": 4,
@@ -167,6 +167,30 @@ def test_stacked_views_are_encoded_alone_and_side_by_side_in_channels(cfg):
     assert torch.isfinite(loss) and 0 < info["masked"] < 1
     with pytest.raises(ValueError, match="encoder.views=2"):
         enc1.encode_frames(rgb)
+
+
+def test_view_weights_weigh_each_views_share_of_the_latent_losses(cfg):
+    """`stage0.view_weights`: with two views side by side in the channels, the teacher-forcing and
+    rollout losses weigh each view's channels (mean 1, as the energy does); equal weights are the
+    plain mean; weight 0 on a view leaves its prediction without gradient."""
+    torch.manual_seed(0)
+    two = cfg.encoder.model_copy(update={"views": 2})
+    wm = WorldModel(cfg.world_model, two)
+    for p in wm.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    N, D = two.grid ** 2, two.latent_dim
+    h = torch.nn.functional.layer_norm(torch.randn(2, 4, N, D), (D,))
+    s, a = torch.rand(2, 4, 7), 0.01 * torch.randn(2, 4, 7)
+    pred, target = torch.randn(2, 3, N, D), h[:, 1:]
+    first, second = ((pred - target)[..., :48].abs().mean(), (pred - target)[..., 48:].abs().mean())
+    assert torch.allclose(latent_loss(pred, target, "l1", view_weights=(1.0, 3.0)), (0.5 * first + 1.5 * second) / 2)
+    assert torch.equal(latent_loss(pred, target, "l1", view_weights=(2.0, 2.0)), latent_loss(pred, target, "l1"))
+    for kind in ("l1", "smooth_l1"):
+        plain, weighted = wm.losses(h, s, a, 2, kind), wm.losses(h, s, a, 2, kind, view_weights=(1.0, 0.25))
+        assert set(weighted) == {"tf", "rollout"} and not torch.allclose(plain["tf"], weighted["tf"])
+    out = wm(h[:, :3], s[:, :3], a[:, :3]).detach().requires_grad_()
+    latent_loss(out, h[:, 1:], "smooth_l1", view_weights=(1.0, 0.0)).backward()
+    assert out.grad[..., 48:].abs().max() == 0 and out.grad[..., :48].abs().max() > 0
 
 
 def test_rope3d_rotates_each_axis_pair_by_its_position():

@@ -4,8 +4,8 @@
 are the layer-normed per-frame latents `h_t = LN(E(o_t))`; with `stage0.cache_latents` every frame
 of the split is encoded once up front (no augmentation, so this is exact and much faster),
 otherwise each batch is encoded on the fly. The loss is teacher-forcing L1 plus
-`rollout_weight` x rollout L1 (`WorldModel.losses`), plus `probe_weight` x the state probe's loss
-when the world model has one. At the end the run directory holds
+`rollout_weight` x rollout L1 (`WorldModel.losses`; stacked views weighed by `view_weights`), plus
+`probe_weight` x the state probe's loss when the world model has one. At the end the run directory holds
 `world_model.{safetensors,json}` and `encoder.{safetensors,json}`: everything the evaluation and the
 planner load (`demojepa.runs.load_world_model`).
 """
@@ -24,7 +24,7 @@ from demojepa.encoder_io import load_encoder
 from demojepa.latents import encode_source
 from demojepa.runs import save_encoder, save_world_model
 from demojepa.train.loop import FitResult, is_main_process, default_device, fit, seed_everything
-from demojepa.world_model import WorldModel
+from demojepa.world_model import WorldModel, check_view_weights
 from pipelines.store import EpisodeStore
 
 
@@ -44,10 +44,12 @@ class Stage0Objective:
         with torch.no_grad():
             return self.encoder.latents(batch["rgb"])
 
-    def _losses(self, h, batch, kind: str | None = None):
-        """The world model's losses on a window, plus the state probe's when it has one."""
+    def _losses(self, h, batch, plain: bool = False):
+        """The world model's losses on a window, plus the state probe's when it has one; `plain`: mean L1
+        over every channel (validation), whatever the training loss and its view weights."""
         c, wm = self.cfg.stage0, self.module
-        parts = wm.losses(h, batch["state"], batch["action"], c.rollout_steps, kind or c.loss, c.smooth_l1_beta)
+        kind, view_weights = ("l1", None) if plain else (c.loss, c.view_weights)
+        parts = wm.losses(h, batch["state"], batch["action"], c.rollout_steps, kind, c.smooth_l1_beta, view_weights)
         if wm.state_probe is not None:
             parts["probe"] = wm.probe_loss(h, batch["state"])
         return parts
@@ -59,8 +61,8 @@ class Stage0Objective:
         return loss, {k: float(v.detach()) for k, v in parts.items()}
 
     def validate(self, batch, g):
-        h = self._h(batch)   # validation reports L1 whatever the training loss, comparable to copy-last
-        parts = self._losses(h, batch, "l1")
+        h = self._h(batch)   # plain L1, comparable to copy-last
+        parts = self._losses(h, batch, plain=True)
         copy_last = (h[:, :-1] - h[:, 1:]).abs().mean()
         out = {**{k: float(v) for k, v in parts.items()}, "copy_last": float(copy_last)}
         if self.module.state_probe is not None:   # the probe's tool-position error in mm
@@ -85,6 +87,7 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
     device = device or default_device()
     seed_everything(cfg.run.seed)
     encoder, enc_info = load_encoder(encoder_spec, hint=cfg.encoder)
+    check_view_weights(cfg.stage0.view_weights, encoder.cfg.views, "stage0.view_weights")
     with EpisodeStore.open(store) as s:
         # play episodes + the demos of the stage-II tasks (bridging / zero-shot tasks get no actions)
         split = split_episodes(s, cfg.data.val_fraction, cfg.run.seed, cfg.split.stage2_tasks)

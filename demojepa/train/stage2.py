@@ -41,7 +41,7 @@ class Stage2Objective:
         if self.cfg.stage2.stage0_weight > 0:
             c = self.cfg.stage0
             parts = self.module.losses(batch["h"], batch["state"], batch["action"], min(c.rollout_steps, n),
-                                       c.loss, c.smooth_l1_beta)
+                                       c.loss, c.smooth_l1_beta, c.view_weights)
             out["stage0"] = parts["tf"] + c.rollout_weight * parts.get("rollout", 0.0)
         return out
 
