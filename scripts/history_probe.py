@@ -15,30 +15,21 @@ import json
 import numpy as np
 import torch
 
-from demojepa.evaluate.world_model import held_out_episodes
-from demojepa.data import StoreFrames
-from demojepa.latents import encode_source
-from demojepa.runs import load_world_model
+from demojepa.evaluate.world_model import held_out_latents
 
 CONTEXT = 3
 
 
 def history_ratios(checkpoint: str, store: str, windows: int = 256, seed: int = 0) -> list[list[float]]:
     """Per view, the error / copy-last ratio of the prediction of frame k + 1 from frames 0..k, k = 0..2."""
-    device = torch.device("cpu")
-    encoder, wm, meta = load_world_model(checkpoint, device)
-    episodes, _ = held_out_episodes(store, meta)
-    src = StoreFrames(store, episodes, meta.get("data_key", "rgb"), in_memory=True)
-    h = encode_source(encoder, src, device)
-    states = torch.from_numpy(src.all_rows("state").astype(np.float32))
-    actions = torch.from_numpy(src.all_rows("action").astype(np.float32))
-    win = src.windows(CONTEXT + 1)
+    d = held_out_latents(checkpoint, store, torch.device("cpu"))
+    win = d.source.windows(CONTEXT + 1)
     win = win[np.sort(np.random.default_rng(seed).choice(len(win), size=min(windows, len(win)), replace=False))]
-    idx = torch.as_tensor(np.array([src.offsets[e] + s for e, s in win]))[:, None] + torch.arange(CONTEXT + 1)
-    V = encoder.cfg.views
+    idx = torch.as_tensor(np.array([d.source.offsets[e] + s for e, s in win]))[:, None] + torch.arange(CONTEXT + 1)
+    V = d.encoder.cfg.views
     with torch.inference_mode():
-        hw = h[idx]
-        pred = wm(hw[:, :CONTEXT], states[idx][:, :CONTEXT], actions[idx][:, :CONTEXT])
+        hw = d.h[idx]
+        pred = d.wm(hw[:, :CONTEXT], d.states[idx][:, :CONTEXT], d.actions[idx][:, :CONTEXT])
         out = []
         for p, t, c in zip(pred.chunk(V, -1), hw[:, 1:].chunk(V, -1), hw[:, :CONTEXT].chunk(V, -1)):
             out.append(((p - t).abs().mean(dim=(0, 2, 3)) / (c - t).abs().mean(dim=(0, 2, 3))).tolist())

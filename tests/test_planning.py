@@ -272,6 +272,12 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     # resume: nothing to do, no duplicate lines; other settings are refused with the field named
     assert runner.invoke(app, args).exit_code == 0
     assert len((tmp_path / "ev" / "rollouts.jsonl").read_text().splitlines()) == 3
+    # an invocation of one method reports the whole directory, not only its own rollouts
+    m = args.index("-m")
+    assert args[m:m + 6] == ["-m", "demojepa", "-m", "oracle", "-m", "random"]
+    res = runner.invoke(app, args[:m] + ["-m", "oracle"] + args[m + 6:])
+    again = json.loads(res.stdout[res.stdout.index("{"):])
+    assert again["rollouts"] == 3 and set(again["per_task"]["push_button"]) >= {"demojepa", "oracle", "random"}
     # a second evaluation into a directory another one is writing is refused, the log untouched
     from pipelines.locking import locked_directory
 

@@ -10,7 +10,8 @@ bridging (stage I only), zero-shot (neither). Suite averages are means of the pe
 (the shape of the paper's Tables 2 and 4).
 
 Outputs in `out/`: `rollouts.jsonl` (one line per finished rollout; a rerun skips the rollouts it
-holds, so an interrupted run resumes without duplicates), `results.{md,csv,json}`, `success.png`
+holds, so an interrupted run resumes without duplicates), `results.{md,csv,json}` (every rollout
+the directory holds, also those of earlier invocations with other tasks or methods), `success.png`
 (bar plot), `videos/<method>/<task>_pair<k>.mp4` (source goal frame | target execution) and
 `run.json` (what the results depend on; a rerun with other settings is refused, naming them).
 """
@@ -372,13 +373,17 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
                             progress({**state, "last": {k: record.get(k) for k in ("method", "task", "success", "reason")}})
         finally:
             pool.close()
-        summary = summarise([results[j.key] for j in jobs], methods, split)
+        # the report covers the directory: every finished rollout (same settings, by run.json), also
+        # those of earlier invocations with other tasks or methods, which it would otherwise overwrite
+        every = list({**done, **results}.values())
+        reported = methods + [m for m in dict.fromkeys(r["method"] for r in every) if m not in methods]
+        summary = summarise(every, reported, split)
         summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
                         **{flag: policies.get(flag) for flag in POLICY_METHODS},
                         "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
                         "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json"),
                         "out": str(out)})
-        write_reports(out, summary, methods)
+        write_reports(out, summary, reported)
     return summary
 
 

@@ -26,6 +26,7 @@ episode of any other store):
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -78,15 +79,30 @@ def held_out_episodes(store: str | Path, meta: dict) -> tuple[list[int], str]:
     return keep, "all episodes" if len(keep) == n else "episodes of scenes it did not train on"
 
 
-def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
-                     random_actions: int = 16, near_mm: float = 10.0, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
-                     device: torch.device | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> dict:
-    device = device or torch.device("cpu")
-    plan_cfg = plan_cfg or PlanConfig()
-    vw = plan_cfg.view_weights   # the energy's view weights: the rankings below score what CEM scores
+@dataclass
+class HeldOutLatents:
+    """A world model and its held-out episodes of a store, encoded: `h` (frames, N, D) layer-normed
+    latents of every frame of `episodes` back to back (episode e's rows from `source.offsets[e]`),
+    `states`, `actions` (frames, 7) float32 on the CPU, `tasks` the store's task per episode."""
+    encoder: torch.nn.Module
+    wm: torch.nn.Module
+    meta: dict
+    episodes: list[int]
+    held_out: str
+    source: StoreFrames
+    h: torch.Tensor
+    states: torch.Tensor
+    actions: torch.Tensor
+    tasks: list[str]
+    camera: dict | None
+
+
+def held_out_latents(checkpoint: str | Path, store: str, device: torch.device, view_weights=None) -> HeldOutLatents:
+    """Load a world model and encode its held-out episodes of `store` (`held_out_episodes`); clear
+    errors for a store of another arm, no held-out episodes, frames of another size, `view_weights`
+    (the planner's) of another view count."""
     encoder, wm, meta = load_world_model(checkpoint, device)
-    check_view_weights(vw, encoder.cfg.views)
+    check_view_weights(view_weights, encoder.cfg.views)
     with EpisodeStore.open(store) as s:
         robot, camera = s.attrs.get("robot"), s.attrs.get("camera")
         tasks = [str(t) for t in s.meta_table()["task"]]
@@ -98,10 +114,21 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
                         "(data.val_fraction = 0), or the store holds only scenes the model trained on)")
     source = StoreFrames(store, episodes, meta.get("data_key", "rgb"), in_memory=True)
     encoder.check_frames(*source.frame_shape[:2])
-    h = encode_source(encoder, source, device)
-    states = torch.from_numpy(source.all_rows("state").astype(np.float32))
-    actions = torch.from_numpy(source.all_rows("action").astype(np.float32))
-    offsets = source.offsets
+    return HeldOutLatents(encoder, wm, meta, episodes, held_out, source, encode_source(encoder, source, device),
+                          torch.from_numpy(source.all_rows("state").astype(np.float32)),
+                          torch.from_numpy(source.all_rows("action").astype(np.float32)), tasks, camera)
+
+
+def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
+                     random_actions: int = 16, near_mm: float = 10.0, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
+                     device: torch.device | None = None,
+                     progress: Callable[[int, int], None] | None = None) -> dict:
+    device = device or torch.device("cpu")
+    plan_cfg = plan_cfg or PlanConfig()
+    vw = plan_cfg.view_weights   # the energy's view weights: the rankings below score what CEM scores
+    d = held_out_latents(checkpoint, store, device, vw)
+    encoder, wm, meta, episodes, source, h = d.encoder, d.wm, d.meta, d.episodes, d.source, d.h
+    states, actions, offsets = d.states, d.actions, source.offsets
     rng = np.random.default_rng(seed)
 
     windows = source.windows(steps + 1)
@@ -153,18 +180,18 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
             if progress and j % 16 == 0:
                 progress(len(rows) + j, 2 * len(rows))
         probe = probe_errors(wm, h, states, device) if wm.state_probe is not None else None
-        gripper = gripper_sensitivity(wm, h, states, actions, offsets, [tasks[e] for e in episodes], device,
+        gripper = gripper_sensitivity(wm, h, states, actions, offsets, [d.tasks[e] for e in episodes], device,
                                       view_weights=vw)
 
         # windows hold steps + 1 frames of one episode, so a goal H <= steps ahead stays inside it
         planning = plan_to_recorded(wm, h, states, actions, rows, plan_cfg, plan_windows, rng, device,
-                                    camera_directions(camera)) \
+                                    camera_directions(d.camera)) \
             if plan_windows and plan_cfg.horizon <= steps else None
     if progress:
         progress(2 * len(rows), 2 * len(rows))
     per_step = [{"step": k + 1, "error": float(err[k]), "copy_last": float(copy[k]),
                  "ratio": float(err[k] / max(copy[k], 1e-12))} for k in range(steps)]
-    return {"checkpoint": str(checkpoint), "store": str(store), "held_out": held_out,
+    return {"checkpoint": str(checkpoint), "store": str(store), "held_out": d.held_out,
             "episodes": len(episodes), "windows": int(len(rows)), "rollout": per_step,
             "mean_ratio": float(np.mean([p["ratio"] for p in per_step])),
             # per view of a stacked-view frame (top to bottom): error / copy-last per step, and how far
