@@ -123,6 +123,11 @@ def test_bad_input_is_named(runs, tmp_path):
     train_stage1(str(d / "pairs.zarr"), other, tmp_path / "s1x", tmp_path / "enc1")
     with pytest.raises(CheckpointError, match="another encoder"):
         train_stage2(str(d / "pairs.zarr"), cfg, tmp_path / "s2", d / "s0", tmp_path / "s1x")
+    # stage 2's stage-0 loss with weights for two views on a one-view world model
+    with pytest.raises(ValueError, match=r"stage0\.view_weights has 2 weight\(s\)"):
+        train_stage2(str(d / "pairs.zarr"), load_config("tiny", {**SMALL, "stage0.view_weights": [1.0, 0.5]}),
+                     tmp_path / "s2w", d / "s0", tmp_path / "s1x")
+    assert not (tmp_path / "s2w").exists()
 
 
 def test_cli_stage1_and_eval_predictor(runs, tmp_path):

@@ -23,6 +23,7 @@ from demojepa.latents import pair_latents
 from demojepa.runs import DREAMER, ENCODER, copy_models, load_dreamer, load_world_model, save_world_model
 from demojepa.train.loop import FitResult, default_device, fit, is_main_process, seed_everything
 from demojepa.train.stage1 import stage_windows
+from demojepa.world_model import check_view_weights
 
 
 class Stage2Objective:
@@ -61,6 +62,7 @@ def train_stage2(pairs_path: str, cfg: DemoJepaConfig, run_dir: str | Path, stag
     device = device or default_device()
     seed_everything(cfg.run.seed)
     encoder, wm, wm_meta = load_world_model(stage0, device)
+    check_view_weights(cfg.stage0.view_weights, encoder.cfg.views, "stage0.view_weights")
     enc1, predictor, p_meta = load_dreamer(stage1, device)
     if not same_weights(encoder, enc1):
         raise CheckpointError(f"the stage-1 run {stage1} was trained on another encoder than the stage-0 run "
