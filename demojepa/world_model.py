@@ -19,6 +19,8 @@ the training set held as buffers in the model.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -246,14 +248,13 @@ def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta
     not change between frames; under plain L1 their sign-noise gradients drown the few moving
     tokens' signal in small runs, the quadratic core silences them. `view_weights` (stacked views,
     `stage0.view_weights`) weighs each view's channels as `energy` does: None or equal = the mean."""
-    if kind not in ("l1", "smooth_l1"):
+    if kind == "l1":
+        d = (pred - target).abs()
+    elif kind == "smooth_l1":   # reduction "none" then mean: the same value and gradient as "mean"
+        d = F.smooth_l1_loss(pred, target, beta=beta, reduction="none")
+    else:
         raise ValueError(f"unknown latent loss {kind!r} (l1, smooth_l1)")
-    if view_weights is None or len(set(view_weights)) == 1:
-        if kind == "l1":
-            return (pred - target).abs().mean()
-        return F.smooth_l1_loss(pred, target, beta=beta)
-    d = (pred - target).abs() if kind == "l1" else F.smooth_l1_loss(pred, target, beta=beta, reduction="none")
-    return (d * view_channel_weights(view_weights, d.shape[-1]).to(d)).mean()
+    return weigh_views(d, view_weights).mean()
 
 
 def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1",
@@ -270,9 +271,7 @@ def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1",
         d = diff.square()
     else:
         raise ValueError(f"unknown energy {kind!r} (l1, l2)")
-    if view_weights is None or len(set(view_weights)) == 1:
-        return d.mean(dim=(-2, -1))
-    return (d * view_channel_weights(view_weights, d.shape[-1]).to(d)).mean(dim=(-2, -1))
+    return weigh_views(d, view_weights).mean(dim=(-2, -1))
 
 
 def check_view_weights(view_weights: tuple[float, ...] | None, views: int, name: str = "plan.view_weights") -> None:
@@ -283,8 +282,19 @@ def check_view_weights(view_weights: tuple[float, ...] | None, views: int, name:
                          f"view(s) per frame (encoder.views)")
 
 
+def weigh_views(d: torch.Tensor, view_weights: tuple[float, ...] | None) -> torch.Tensor:
+    """Per-channel distances d (..., D) of stacked views' latents with each view's channels times its
+    weight (`view_channel_weights`, mean 1); None or equal weights: d itself, so its mean is the plain
+    mean bit for bit (the energy's and the latent losses' shared weighting)."""
+    if view_weights is None or len(set(view_weights)) == 1:
+        return d
+    return d * view_channel_weights(tuple(view_weights), d.shape[-1]).to(d)
+
+
+@functools.lru_cache(maxsize=16)
 def view_channel_weights(view_weights: tuple[float, ...], dim: int) -> torch.Tensor:
-    """(dim,) channel weights of `energy`: each view's weight over its dim / views channels, mean 1."""
+    """(dim,) channel weights of `energy`: each view's weight over its dim / views channels, mean 1.
+    Cached: the planner's energy and the training loss ask for the same few on every call (read only)."""
     v = len(view_weights)
     if dim % v:
         raise ValueError(f"plan.view_weights has {v} weights, but the latents' {dim} channels are not {v} views")

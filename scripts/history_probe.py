@@ -23,9 +23,8 @@ CONTEXT = 3
 def history_ratios(checkpoint: str, store: str, windows: int = 256, seed: int = 0) -> list[list[float]]:
     """Per view, the error / copy-last ratio of the prediction of frame k + 1 from frames 0..k, k = 0..2."""
     d = held_out_latents(checkpoint, store, torch.device("cpu"))
-    win = d.source.windows(CONTEXT + 1)
-    win = win[np.sort(np.random.default_rng(seed).choice(len(win), size=min(windows, len(win)), replace=False))]
-    idx = torch.as_tensor(np.array([d.source.offsets[e] + s for e, s in win]))[:, None] + torch.arange(CONTEXT + 1)
+    rows = d.window_rows(CONTEXT + 1, windows, np.random.default_rng(seed))
+    idx = torch.as_tensor(rows)[:, None] + torch.arange(CONTEXT + 1)
     V = d.encoder.cfg.views
     with torch.inference_mode():
         hw = d.h[idx]

@@ -96,6 +96,15 @@ class HeldOutLatents:
     tasks: list[str]
     camera: dict | None
 
+    def window_rows(self, frames: int, n: int, rng: np.random.Generator) -> np.ndarray:
+        """First rows (into `h`, `states`, `actions`) of up to `n` windows of `frames` consecutive frames
+        inside one held-out episode, drawn without replacement by `rng`, in order."""
+        windows = self.source.windows(frames)
+        if not len(windows):
+            raise DataError(f"held-out episodes are shorter than {frames} frames")
+        windows = windows[np.sort(rng.choice(len(windows), size=min(n, len(windows)), replace=False))]
+        return np.array([self.source.offsets[e] + s for e, s in windows])
+
 
 def held_out_latents(checkpoint: str | Path, store: str, device: torch.device, view_weights=None) -> HeldOutLatents:
     """Load a world model and encode its held-out episodes of `store` (`held_out_episodes`); clear
@@ -127,15 +136,10 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
     plan_cfg = plan_cfg or PlanConfig()
     vw = plan_cfg.view_weights   # the energy's view weights: the rankings below score what CEM scores
     d = held_out_latents(checkpoint, store, device, vw)
-    encoder, wm, meta, episodes, source, h = d.encoder, d.wm, d.meta, d.episodes, d.source, d.h
-    states, actions, offsets = d.states, d.actions, source.offsets
+    encoder, wm, meta, episodes, h = d.encoder, d.wm, d.meta, d.episodes, d.h
+    states, actions, offsets = d.states, d.actions, d.source.offsets
     rng = np.random.default_rng(seed)
-
-    windows = source.windows(steps + 1)
-    if not len(windows):
-        raise DataError(f"held-out episodes are shorter than {steps + 1} frames")
-    windows = windows[np.sort(rng.choice(len(windows), size=min(max_windows, len(windows)), replace=False))]
-    rows = np.array([offsets[e] + s for e, s in windows])
+    rows = d.window_rows(steps + 1, max_windows, rng)
 
     V = encoder.cfg.views             # stacked views: their channels side by side in the latents
     err_v, copy_v = np.zeros((V, steps)), np.zeros((V, steps))
