@@ -28,8 +28,10 @@ def _check_encoder_sets(encoder: Path, overrides: list[str]) -> None:
         fail(str(e))
 
 
-def _train(label: str, run, extra: dict, as_json: bool) -> None:
-    """Run a training job `run(progress_bar) -> FitResult` with clear errors; rank 0 reports."""
+def _train(label: str, run, extra: dict, as_json: bool, verdict=None) -> None:
+    """Run a training job `run(progress_bar) -> FitResult` with clear errors; rank 0 reports.
+    `verdict(result) -> (fields, warning or None)`: figures added to the summary, and a line the
+    user should read (printed to stderr with or without --json)."""
     from demojepa.checkpoint import CheckpointError
     from demojepa.data import DataError
     from pipelines.store import StoreError
@@ -42,6 +44,11 @@ def _train(label: str, run, extra: dict, as_json: bool) -> None:
     if rank() != 0:
         return
     summary = result.summary(**extra)
+    if verdict is not None:
+        fields, warning = verdict(result)
+        summary.update(fields)
+        if warning:
+            err.print(f"[yellow]warning:[/yellow] {warning}")
     if as_json:
         return emit_json(summary)
     err.print(f"{result.steps}/{result.total_steps} steps, loss {result.loss:.4f}, "
@@ -96,7 +103,21 @@ def train_stage0_cmd(
 
     _train("stage 0", run, {"stage": "stage0", "store": str(store), "config": cfg.name,
                             "encoder": str(encoder or out_dir / PRETRAINED_ENCODER),
-                            "world_model": str(out_dir / "world_model.safetensors")}, as_json)
+                            "world_model": str(out_dir / "world_model.safetensors")}, as_json, _stage0_verdict)
+
+
+def _stage0_verdict(result) -> tuple[dict, str | None]:
+    """The held-out one-step error over copy-last's, and a warning when the finished world model is
+    not clearly better than copying the current frame (`LEARNT_RATIO`)."""
+    from demojepa.train.stage0 import LEARNT_RATIO, copy_last_ratio
+
+    ratio = copy_last_ratio(result.val)
+    if ratio is None or result.steps < result.total_steps or ratio < LEARNT_RATIO:
+        return {"copy_last_ratio": ratio}, None
+    return {"copy_last_ratio": ratio}, (
+        f"the world model predicts held-out frames at {ratio:.3f} x the error of copying the current one "
+        f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with; check `djepa eval world-model` "
+        f"before evaluating it, or train again (another run.seed, more steps)")
 
 
 @train_app.command("stage1")

@@ -43,6 +43,16 @@ save "$R/encoder.json" $B train encoder --store "$R/panda.zarr" --out "$R/enc" "
 save "$R/stage0.json" $B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}" \
     --set stage0.optim.total="$S0_STEPS" --set run.ckpt_every=500 --json
 save "$R/eval_world_model.json" $B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json
+# a world model no better than copying the current frame cannot steer: stop before the hours of rollouts
+.venv/bin/python - "$R/stage0.json" <<'PY'
+import json, sys
+from demojepa.train.stage0 import LEARNT_RATIO, copy_last_ratio
+r = copy_last_ratio(json.load(open(sys.argv[1])).get("validation"))
+if r is not None and r >= LEARNT_RATIO:
+    sys.exit(f"{sys.argv[1]}: stage 0 predicts held-out frames at {r:.3f} x the error of copying the current one "
+             f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with, so the recipe stops here "
+             f"(README, a stage 0 stuck at copy-last; train it again under another OUT)")
+PY
 [ "$STOP" = stage0 ] && exit 0
 
 # privileged goals first: can the world model and planner steer at all?

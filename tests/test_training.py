@@ -167,6 +167,26 @@ def test_bad_input_is_named(store, cfg, encoder_run, tmp_path):
         load_model(tmp_path / "enc", "encoder")
 
 
+def test_a_stage0_no_better_than_copy_last_is_reported_and_warned():
+    from types import SimpleNamespace
+
+    from cli.train import _stage0_verdict
+    from demojepa.train.stage0 import LEARNT_RATIO, copy_last_ratio
+
+    assert copy_last_ratio({"val_tf": 0.02, "val_copy_last": 0.04}) == pytest.approx(0.5)
+    assert copy_last_ratio(None) is None and copy_last_ratio({"val_loss": 0.2}) is None
+    done = dict(steps=6000, total_steps=6000)
+    # the twin camera's rerun: 6000 steps at copy-last's error (runs/tf/stage0.json's figures)
+    stuck = SimpleNamespace(val={"val_tf": 0.034292, "val_copy_last": 0.034076}, **done)
+    fields, warning = _stage0_verdict(stuck)
+    assert fields["copy_last_ratio"] == pytest.approx(1.00634, abs=1e-4) and "learnt next to nothing" in warning
+    assert _stage0_verdict(SimpleNamespace(val={"val_tf": 0.0156, "val_copy_last": 0.0272}, **done))[1] is None
+    # an unfinished run (it resumes) and a run without validation are not judged
+    assert _stage0_verdict(SimpleNamespace(val=stuck.val, steps=500, total_steps=6000))[1] is None
+    assert _stage0_verdict(SimpleNamespace(val=None, **done)) == ({"copy_last_ratio": None}, None)
+    assert 0.5 < LEARNT_RATIO < 1
+
+
 def test_cli_train_and_eval(store, tmp_path):
     from cli.app import app
 
@@ -177,6 +197,8 @@ def test_cli_train_and_eval(store, tmp_path):
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout[res.stdout.index("{"):])
     assert summary["complete"] and summary["steps"] == 20
+    v = summary["validation"]
+    assert summary["copy_last_ratio"] == pytest.approx(v["val_tf"] / v["val_copy_last"])
     assert load_model(tmp_path / "s0" / "encoder_pretrain", "encoder")[1]["step"] == 12
     res = runner.invoke(app, ["eval", "world-model", "--checkpoint", str(tmp_path / "s0"), "--store", store,
                               "--steps", "2", "--windows", "16", "--random-actions", "4", "--plan-windows", "4",

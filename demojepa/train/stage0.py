@@ -29,6 +29,18 @@ from pipelines.store import EpisodeStore
 
 
 PRETRAINED_ENCODER = "encoder_pretrain"  # where train_stage0 pretrains an encoder when given none
+LEARNT_RATIO = 0.95   # a stage 0 whose held-out one-step error is above this x copy-last's has learnt ~nothing
+
+
+def copy_last_ratio(val: dict | None) -> float | None:
+    """The held-out one-step error over copying the current frame (validation's `val_tf` /
+    `val_copy_last`; None without validation). Under 1 the world model predicts the next frame's
+    latents better than copy-last; near 1 it has learnt nothing a planner can steer by: a stage 0 can
+    stay there for its whole run (README: the twin camera's rerun ended at 1.006 after 6000 steps,
+    where the same recipe had reached 0.70), and every evaluation built on it is then wasted."""
+    if not val or "val_tf" not in val or not val.get("val_copy_last"):
+        return None
+    return float(val["val_tf"]) / float(val["val_copy_last"])
 
 
 class Stage0Objective:
