@@ -117,7 +117,8 @@ def _stage0_verdict(result) -> tuple[dict, str | None]:
     return {"copy_last_ratio": ratio}, (
         f"the world model predicts held-out frames at {ratio:.3f} x the error of copying the current one "
         f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with; check `djepa eval world-model` "
-        f"before evaluating it, or train again (another run.seed, more steps)")
+        f"before evaluating it; train again with another run.seed (data.split_seed=<this run's seed> keeps "
+        f"its held-out scenes)")
 
 
 @train_app.command("stage1")

@@ -3,8 +3,7 @@
 A config file is one `DemoJepaConfig`; every section is a strict model, so an unknown field or a
 value of the wrong type is an error that names the field (`encoder.depth: ...`). Presets:
 
-- `tiny`  — CPU, a few minutes; used by the tests and the quick start.
-- `base`  — one GPU.
+- `tiny`  — CPU, a few minutes; used by the tests and the quick start. `base` — one GPU.
 - `paper` — the paper's tables (crop 256, patch 16, tubelet 2, 8 context frames at 5 fps, predictor
   depth 24 / width 1024 / 16 heads, frame-causal, AdamW 4.25e-4, 15 warm-up epochs, wd 0.04).
 
@@ -440,6 +439,7 @@ class DataConfig(_Strict):
     val_fraction: float = 0.15
     workers: int = 0
     in_memory: bool = True          # load the store's frames into RAM once (small stores)
+    split_seed: int | None = None   # draws the held-out demos (None: run.seed): another run.seed, same scenes
 
     @model_validator(mode="after")
     def _check(self):

@@ -31,6 +31,13 @@ class Split:
     val: list[int]
 
 
+def split_seed(cfg) -> int:
+    """The seed of the held-out draw (`split_episodes`): `data.split_seed`, else `run.seed`. A rerun
+    with another `run.seed` (initialisation, batch order) and `data.split_seed` = the first run's seed
+    holds out the same scenes, so the two are evaluated on the same ones."""
+    return cfg.run.seed if cfg.data.split_seed is None else cfg.data.split_seed
+
+
 def split_episodes(store: EpisodeStore, val_fraction: float, seed: int,
                    train_tasks: tuple[str, ...] | None = None) -> Split:
     """Hold out round(val_fraction * n) demo episodes of each task (at least one when the task has >= 2

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from demojepa.config import DemoJepaConfig
-from demojepa.data import DataError, PairWindows, PolicyWindows, StoreFrames, split_episodes
+from demojepa.data import DataError, PairWindows, PolicyWindows, StoreFrames, split_episodes, split_seed
 from demojepa.encoder import VisionTransformer, encode_in_batches
 from pipelines.pairs import open_pairs
 
@@ -88,7 +88,7 @@ def pair_latents(pairs_path: str, encoder: VisionTransformer, cfg: DemoJepaConfi
                         f"(longest {max(lengths)} frames)")
     t_eps = [int(e) for e in meta["target_episode"]]
     # a pair is held out iff its target episode is: the same scenes as stage 0's split of that store
-    held_out = set(split_episodes(pairs.target, cfg.data.val_fraction, cfg.run.seed).val)
+    held_out = set(split_episodes(pairs.target, cfg.data.val_fraction, split_seed(cfg)).val)
     val = [p for p in range(n_pairs) if t_eps[p] in held_out]
     train = [p for p in range(n_pairs) if t_eps[p] not in held_out]
     s_eps = [int(e) for e in meta["source_episode"]]

@@ -51,7 +51,7 @@ r = copy_last_ratio(json.load(open(sys.argv[1])).get("validation"))
 if r is not None and r >= LEARNT_RATIO:
     sys.exit(f"{sys.argv[1]}: stage 0 predicts held-out frames at {r:.3f} x the error of copying the current one "
              f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with, so the recipe stops here "
-             f"(README, a stage 0 stuck at copy-last; train it again under another OUT)")
+             f"(README, a stage 0 stuck at copy-last: train it again with --set run.seed=1 --set data.split_seed=0)")
 PY
 [ "$STOP" = stage0 ] && exit 0
 

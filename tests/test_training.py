@@ -58,6 +58,17 @@ def test_split_holds_out_whole_episodes_per_task(store):
     assert split == split_episodes(EpisodeStore.open(store), 0.25, seed=0)
 
 
+def test_split_seed_keeps_the_held_out_scenes_under_another_run_seed(store, encoder_run, tmp_path):
+    # a rerun with another run.seed (init, batch order) holds out the first run's scenes when told to
+    with EpisodeStore.open(store) as s:
+        first = split_episodes(s, 0.25, seed=0)
+        other = next(k for k in range(1, 50) if split_episodes(s, 0.25, seed=k).val != first.val)
+    cfg = load_config("tiny", {**SMALL, "stage0.optim.total": 2, "stage0.optim.warmup": 1,
+                                "run.seed": other, "data.split_seed": 0})
+    train_stage0(store, cfg, tmp_path / "s0", encoder_run[0])
+    assert load_world_model(tmp_path / "s0")[2]["split"]["val"] == first.val
+
+
 def test_windows_never_cross_episodes(store):
     with EpisodeStore.open(store) as s:
         lengths = [s.episode_slice(i).stop - s.episode_slice(i).start for i in range(s.n_episodes)]

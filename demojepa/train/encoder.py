@@ -13,7 +13,7 @@ import torch
 
 from demojepa.checkpoint import save_model
 from demojepa.config import DemoJepaConfig
-from demojepa.data import ClipDataset, StoreFrames, split_episodes
+from demojepa.data import ClipDataset, StoreFrames, split_episodes, split_seed
 from demojepa.vjepa import VJEPA
 from demojepa.runs import ENCODER, encoder_meta
 from demojepa.train.loop import FitResult, is_main_process, fit, seed_everything
@@ -42,7 +42,7 @@ def train_encoder(store: str, cfg: DemoJepaConfig, run_dir: str | Path, *, max_s
                   device: torch.device | None = None, progress: Callable[[dict], None] | None = None) -> FitResult:
     seed_everything(cfg.run.seed)
     with EpisodeStore.open(store) as s:
-        split = split_episodes(s, cfg.data.val_fraction, cfg.run.seed)
+        split = split_episodes(s, cfg.data.val_fraction, split_seed(cfg))
     train = StoreFrames(store, split.train, cfg.data.key, cfg.data.in_memory, need_actions=False)
     H, W = train.frame_shape[:2]
     objective = EncoderObjective(cfg)

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from demojepa.config import DemoJepaConfig
-from demojepa.data import DataError, StoreFrames, WindowDataset, split_episodes
+from demojepa.data import DataError, StoreFrames, WindowDataset, split_episodes, split_seed
 from demojepa.encoder import VisionTransformer
 from demojepa.encoder_io import load_encoder
 from demojepa.latents import encode_source
@@ -102,7 +102,7 @@ def train_stage0(store: str, cfg: DemoJepaConfig, run_dir: str | Path, encoder_s
     check_view_weights(cfg.stage0.view_weights, encoder.cfg.views, "stage0.view_weights")
     with EpisodeStore.open(store) as s:
         # play episodes + the demos of the stage-II tasks (bridging / zero-shot tasks get no actions)
-        split = split_episodes(s, cfg.data.val_fraction, cfg.run.seed, cfg.split.stage2_tasks)
+        split = split_episodes(s, cfg.data.val_fraction, split_seed(cfg), cfg.split.stage2_tasks)
     if not split.train:
         raise DataError(f"{store}: nothing to train stage 0 on: no play episodes and no demos of the stage-II "
                         f"tasks {list(cfg.split.stage2_tasks)}")
