@@ -108,17 +108,12 @@ def train_stage0_cmd(
 
 def _stage0_verdict(result) -> tuple[dict, str | None]:
     """The held-out one-step error over copy-last's, and a warning when the finished world model is
-    not clearly better than copying the current frame (`LEARNT_RATIO`)."""
-    from demojepa.train.stage0 import LEARNT_RATIO, copy_last_ratio
+    not clearly better than copying the current frame (`not_learnt`); an unfinished run resumes and
+    is judged at its end."""
+    from demojepa.train.stage0 import copy_last_ratio, not_learnt
 
-    ratio = copy_last_ratio(result.val)
-    if ratio is None or result.steps < result.total_steps or ratio < LEARNT_RATIO:
-        return {"copy_last_ratio": ratio}, None
-    return {"copy_last_ratio": ratio}, (
-        f"the world model predicts held-out frames at {ratio:.3f} x the error of copying the current one "
-        f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with; check `djepa eval world-model` "
-        f"before evaluating it; train again with another run.seed (data.split_seed=<this run's seed> keeps "
-        f"its held-out scenes)")
+    done = result.steps >= result.total_steps
+    return {"copy_last_ratio": copy_last_ratio(result.val)}, (not_learnt(result.val) if done else None)
 
 
 @train_app.command("stage1")

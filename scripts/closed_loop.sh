@@ -46,12 +46,10 @@ save "$R/eval_world_model.json" $B eval world-model --checkpoint "$R/s0" --store
 # a world model no better than copying the current frame cannot steer: stop before the hours of rollouts
 .venv/bin/python - "$R/stage0.json" <<'PY'
 import json, sys
-from demojepa.train.stage0 import LEARNT_RATIO, copy_last_ratio
-r = copy_last_ratio(json.load(open(sys.argv[1])).get("validation"))
-if r is not None and r >= LEARNT_RATIO:
-    sys.exit(f"{sys.argv[1]}: stage 0 predicts held-out frames at {r:.3f} x the error of copying the current one "
-             f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with, so the recipe stops here "
-             f"(README, a stage 0 stuck at copy-last: train it again with --set run.seed=1 --set data.split_seed=0)")
+from demojepa.train.stage0 import not_learnt
+why = not_learnt(json.load(open(sys.argv[1])).get("validation"))
+if why:
+    sys.exit(f"{sys.argv[1]}: {why}; the recipe stops here")
 PY
 [ "$STOP" = stage0 ] && exit 0
 

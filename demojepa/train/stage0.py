@@ -43,6 +43,19 @@ def copy_last_ratio(val: dict | None) -> float | None:
     return float(val["val_tf"]) / float(val["val_copy_last"])
 
 
+def not_learnt(val: dict | None) -> str | None:
+    """The line telling the user a finished stage 0 has learnt next to nothing to plan with (its
+    `copy_last_ratio` at `LEARNT_RATIO` or above), or None. Shared by `djepa train stage0`'s warning
+    and the closed-loop recipe's stop (scripts/closed_loop.sh)."""
+    ratio = copy_last_ratio(val)
+    if ratio is None or ratio < LEARNT_RATIO:
+        return None
+    return (f"the world model predicts held-out frames at {ratio:.3f} x the error of copying the current one "
+            f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with; train it again with another "
+            f"run.seed (data.split_seed=<this run's seed> keeps its held-out scenes; README, a stage 0 stuck "
+            f"at copy-last)")
+
+
 class Stage0Objective:
     def __init__(self, wm: WorldModel, encoder: VisionTransformer | None, cfg: DemoJepaConfig):
         self.module, self.encoder, self.cfg = wm, encoder, cfg
