@@ -39,7 +39,6 @@ class _Strict(Config):
 class EncoderConfig(_Strict):
     """ViT video encoder `E` (V-JEPA 2 layout, 3-D RoPE). A frame: `views` `img_size`-px squares stacked
     top to bottom, each encoded alone; its latent tokens hold the views' patch tokens side by side."""
-
     img_size: int = 128
     views: int = 1
     patch_size: int = 16
@@ -121,6 +120,7 @@ class WorldModelConfig(_Strict):
     mlp_ratio: float = 4.0
     frame_causal: bool = True
     residual: bool = True           # predict z_{t+1} - z_t (starts at copy-last); paper preset: false
+    residual_init_std: float = 0.0  # under residual: the output projection's initial std (0: exactly copy-last)
     state_probe: bool = False       # a head reading tool xyz + gripper off a frame's latents (plan.state_weight)
     action_dim: int = 7
     state_dim: int = 7
@@ -129,8 +129,8 @@ class WorldModelConfig(_Strict):
     def _check(self):
         if not self.frame_causal:
             raise ValueError("frame_causal must be true: the planner rolls the model out frame by frame")
-        if self.dim % self.heads or (self.dim // self.heads) < 6:
-            raise ValueError("world_model.dim must be divisible by heads with dim / heads >= 6")
+        if self.dim % self.heads or (self.dim // self.heads) < 6 or self.residual_init_std < 0:
+            raise ValueError("world_model.dim must be divisible by heads with dim / heads >= 6, residual_init_std >= 0")
         return self
 
 
