@@ -7,6 +7,7 @@
 #   STOP_AFTER=stage0 bash scripts/closed_loop.sh   stop after a step (data, stage0, oracle, stage2)
 #   S0_STEPS=3000 bash scripts/closed_loop.sh OUT   stage 0's length (default 6000; a new OUT per value)
 #   STEPS_FACTOR=2 bash scripts/closed_loop.sh OUT  the rollouts' step limit in demo lengths (default 3)
+#   S0_TRIES=1 bash scripts/closed_loop.sh OUT      stage-0 seeds to try while one stays at copy-last (default 3)
 #   DATA_CONFIG=configs/data/workspace_twin.yaml bash scripts/closed_loop.sh runs/tw   the twin-view camera
 #   DATA_CONFIG=configs/data/workspace_twin_full.yaml VIEWS=2 bash scripts/closed_loop.sh runs/tf   the twin
 #       at full resolution (each view 128 px, encoded alone: encoder.views)
@@ -40,17 +41,41 @@ save "$R/retarget.json" $B data retarget --src sawyer --tgt panda --store "$R/pa
 [ "$STOP" = data ] && exit 0
 
 save "$R/encoder.json" $B train encoder --store "$R/panda.zarr" --out "$R/enc" "${C[@]}" --set encoder.views="$VIEWS" --set pretrain.optim.total=1000 --json
-save "$R/stage0.json" $B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}" \
-    --set stage0.optim.total="$S0_STEPS" --set run.ckpt_every=500 --json
-save "$R/eval_world_model.json" $B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json
-# a world model no better than copying the current frame cannot steer: stop before the hours of rollouts
-.venv/bin/python - "$R/stage0.json" <<'PY'
+# stuck(SUMMARY, LIMIT): a stage-0 summary whose held-out error is still >= LIMIT x copy-last's (prints why)
+stuck() {
+    .venv/bin/python - "$1" "$2" <<'PY'
 import json, sys
 from demojepa.train.stage0 import not_learnt
-why = not_learnt(json.load(open(sys.argv[1])).get("validation"))
+why = not_learnt(json.load(open(sys.argv[1])).get("validation"), float(sys.argv[2]))
 if why:
-    sys.exit(f"{sys.argv[1]}: {why}; the recipe stops here")
+    print(f"{sys.argv[1]}: {why}", file=sys.stderr)
+sys.exit(0 if why else 1)
 PY
+}
+# Whether stage 0 leaves its copy-last start depends on its seed (README "a stage 0 stuck at copy-last":
+# one of two seeds stayed there for all 6000 steps). So look at step ESCAPE_STEP: a run still at copy-last
+# there is moved to s0_stuck_seedN and the next run.seed starts, on the same held-out scenes
+# (data.split_seed=0); at most S0_TRIES seeds, then the last one runs to the end.
+read -r ESCAPE_STEP ESCAPE_RATIO LEARNT_RATIO < <(.venv/bin/python -c \
+    "from demojepa.train.stage0 import ESCAPE_STEP, ESCAPE_RATIO, LEARNT_RATIO; print(ESCAPE_STEP, ESCAPE_RATIO, LEARNT_RATIO)")
+S0=(train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}"
+    --set stage0.optim.total="$S0_STEPS" --set run.ckpt_every=500)
+seed=0
+while [ -d "$R/s0_stuck_seed$seed" ]; do seed=$((seed + 1)); done
+while :; do
+    SEED=(); [ "$seed" -gt 0 ] && SEED=(--set run.seed="$seed" --set data.split_seed=0)
+    [ -f "$R/stage0.json" ] || [ $((seed + 1)) -ge "${S0_TRIES:-3}" ] && break
+    save "$R/stage0_escape.json" $B "${S0[@]}" "${SEED[@]}" --max-steps "$ESCAPE_STEP" --json
+    stuck "$R/stage0_escape.json" "$ESCAPE_RATIO" || break
+    mv "$R/s0" "$R/s0_stuck_seed$seed" && mv "$R/stage0_escape.json" "$R/s0_stuck_seed$seed/stage0_escape.json"
+    seed=$((seed + 1)); echo "stage 0 still at copy-last at step $ESCAPE_STEP: trying run.seed=$seed" >&2
+done
+save "$R/stage0.json" $B "${S0[@]}" "${SEED[@]}" --json
+save "$R/eval_world_model.json" $B eval world-model --checkpoint "$R/s0" --store "$R/panda.zarr" "${C[@]}" "${PLAN[@]}" --json
+# a world model no better than copying the current frame cannot steer: stop before the hours of rollouts
+if stuck "$R/stage0.json" "$LEARNT_RATIO"; then
+    echo "the recipe stops here" >&2; exit 1
+fi
 [ "$STOP" = stage0 ] && exit 0
 
 # privileged goals first: can the world model and planner steer at all?

@@ -182,7 +182,7 @@ def test_a_stage0_no_better_than_copy_last_is_reported_and_warned():
     from types import SimpleNamespace
 
     from cli.train import _stage0_verdict
-    from demojepa.train.stage0 import LEARNT_RATIO, copy_last_ratio
+    from demojepa.train.stage0 import ESCAPE_RATIO, ESCAPE_STEP, LEARNT_RATIO, copy_last_ratio, not_learnt
 
     assert copy_last_ratio({"val_tf": 0.02, "val_copy_last": 0.04}) == pytest.approx(0.5)
     assert copy_last_ratio(None) is None and copy_last_ratio({"val_loss": 0.2}) is None
@@ -196,6 +196,11 @@ def test_a_stage0_no_better_than_copy_last_is_reported_and_warned():
     assert _stage0_verdict(SimpleNamespace(val=stuck.val, steps=500, total_steps=6000))[1] is None
     assert _stage0_verdict(SimpleNamespace(val=None, **done)) == ({"copy_last_ratio": None}, None)
     assert 0.5 < LEARNT_RATIO < 1
+    # the recipe's early look at step ESCAPE_STEP (1500): the stuck run is set aside there (1.013),
+    # the slowest run that left copy-last (the wrist camera's, 0.945 at 1500; 0.683 at 6000) is not
+    at_1500 = {"val_tf": 0.0345208, "val_copy_last": 0.0340760}
+    assert ESCAPE_STEP == 1500 and "(>= 0.98)" in not_learnt(at_1500, ESCAPE_RATIO)
+    assert not_learnt({"val_tf": 0.0195594, "val_copy_last": 0.0207075}, ESCAPE_RATIO) is None
 
 
 def test_cli_train_and_eval(store, tmp_path):

@@ -63,6 +63,22 @@ def test_world_model_is_frame_causal(cfg):
     assert m[0, :2].all() and not m[0, 2:].any() and m[5].all()
 
 
+def test_residual_world_model_starts_at_copy_last_unless_given_an_initial_std(cfg):
+    """`world_model.residual`: the output projection starts at zero, so the untrained model predicts
+    exactly the current frame (layer-normed); `residual_init_std` starts it near copy-last instead."""
+    torch.manual_seed(0)
+    N = cfg.encoder.grid ** 2
+    z, s, a = torch.randn(2, 3, N, 48), torch.rand(2, 3, 7), 0.01 * torch.randn(2, 3, 7)
+    copy = torch.nn.functional.layer_norm(z, (48,))
+    assert torch.equal(WorldModel(cfg.world_model, cfg.encoder).eval()(z, s, a), copy)
+    near = WorldModel(cfg.world_model.model_copy(update={"residual_init_std": 0.02}), cfg.encoder).eval()
+    assert near.predictor_proj.weight.std().item() == pytest.approx(0.02, rel=0.15)
+    out = near(z, s, a)
+    assert not torch.allclose(out, copy, atol=1e-3) and (out - copy).abs().mean() < 0.5 * (copy - copy.roll(1, 1)).abs().mean()
+    with pytest.raises(ConfigError, match="residual_init_std"):
+        load_config("tiny", {"world_model.residual_init_std": -0.1})
+
+
 def test_rollout_is_batched_and_integrates_states(cfg):
     torch.manual_seed(0)
     wm = WorldModel(cfg.world_model, cfg.encoder).eval()

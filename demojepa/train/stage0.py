@@ -30,6 +30,10 @@ from pipelines.store import EpisodeStore
 
 PRETRAINED_ENCODER = "encoder_pretrain"  # where train_stage0 pretrains an encoder when given none
 LEARNT_RATIO = 0.95   # a stage 0 whose held-out one-step error is above this x copy-last's has learnt ~nothing
+# the recipe's early look (scripts/closed_loop.sh): a stage 0 still at ESCAPE_RATIO x copy-last's error at
+# step ESCAPE_STEP is set aside for the next seed. Measured (README, a stage 0 stuck at copy-last): the stuck
+# run 1.013 at 1500 (1.006 at 6000); the four that left copy-last 0.77-0.95 at 1500 (0.57-0.68 at 6000)
+ESCAPE_STEP, ESCAPE_RATIO = 1500, 0.98
 
 
 def copy_last_ratio(val: dict | None) -> float | None:
@@ -43,15 +47,16 @@ def copy_last_ratio(val: dict | None) -> float | None:
     return float(val["val_tf"]) / float(val["val_copy_last"])
 
 
-def not_learnt(val: dict | None) -> str | None:
-    """The line telling the user a finished stage 0 has learnt next to nothing to plan with (its
-    `copy_last_ratio` at `LEARNT_RATIO` or above), or None. Shared by `djepa train stage0`'s warning
-    and the closed-loop recipe's stop (scripts/closed_loop.sh)."""
+def not_learnt(val: dict | None, limit: float = LEARNT_RATIO) -> str | None:
+    """The line telling the user a stage 0 has learnt next to nothing to plan with (its
+    `copy_last_ratio` at `limit` or above), or None. Shared by `djepa train stage0`'s warning on a
+    finished run and the closed-loop recipe's checks (scripts/closed_loop.sh: `ESCAPE_RATIO` at
+    `ESCAPE_STEP`, then `LEARNT_RATIO` at the end)."""
     ratio = copy_last_ratio(val)
-    if ratio is None or ratio < LEARNT_RATIO:
+    if ratio is None or ratio < limit:
         return None
     return (f"the world model predicts held-out frames at {ratio:.3f} x the error of copying the current one "
-            f"(>= {LEARNT_RATIO}): it has learnt next to nothing to plan with; train it again with another "
+            f"(>= {limit}): it has learnt next to nothing to plan with; train it again with another "
             f"run.seed (data.split_seed=<this run's seed> keeps its held-out scenes; README, a stage 0 stuck "
             f"at copy-last)")
 
