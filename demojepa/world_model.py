@@ -119,9 +119,10 @@ class WorldModel(nn.Module):
         self.register_buffer("probe_std", torch.ones(len(PROBE_DIMS)))
         self.state_probe = StateProbe(self.grid ** 2, enc.latent_dim) if cfg.state_probe else None
         init_weights(self)
-        if cfg.residual:  # start as (or, with residual_init_std, near) the copy-last predictor
-            w = self.predictor_proj.weight
-            nn.init.trunc_normal_(w, std=cfg.residual_init_std) if cfg.residual_init_std else nn.init.zeros_(w)
+        if cfg.residual and cfg.residual_init_std > 0:  # start near the copy-last predictor
+            nn.init.trunc_normal_(self.predictor_proj.weight, std=cfg.residual_init_std)
+        elif cfg.residual:  # start as the copy-last predictor; learn the change
+            nn.init.zeros_(self.predictor_proj.weight)
 
     @torch.no_grad()
     def set_normalisation(self, states: torch.Tensor, actions: torch.Tensor) -> None:
