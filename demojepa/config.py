@@ -143,18 +143,17 @@ class Stage0Config(_Strict):
     loss: Literal["l1", "smooth_l1"] = "l1"   # V-JEPA 2-AC: l1
     smooth_l1_beta: float = 0.05
     probe_weight: float = 1.0       # weight of the state probe's loss (world_model.state_probe)
+    clip_probe_apart: bool = False  # clip the probe's gradient apart from F_wm's (global clip: probe ~30x F_wm's)
     cache_latents: bool = True      # encode the store once (frozen E, no augmentation); off for big stores
     view_weights: tuple[float, ...] | None = None   # per view of stacked views in the latent losses (None: equal)
     optim: OptimConfig = OptimConfig()
 
     @model_validator(mode="after")
     def _check(self):
-        if self.frames < 2:
-            raise ValueError("frames must be >= 2 (a window predicts frames 1.. from 0..)")
+        if self.frames < 2 or self.probe_weight < 0:
+            raise ValueError("need frames >= 2 (a window predicts frames 1.. from 0..) and probe_weight >= 0")
         if not 1 <= self.rollout_steps < self.frames:
             raise ValueError(f"rollout_steps must be in [1, frames - 1], got {self.rollout_steps}")
-        if self.probe_weight < 0:
-            raise ValueError("probe_weight must be >= 0")
         _check_view_weights(self.view_weights)
         return self
 

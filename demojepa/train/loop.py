@@ -12,8 +12,10 @@ the step, so a resumed run draws what the uninterrupted one would have. Logs: `m
 
 An *objective* is any object with
   `module` (nn.Module holding every tensor to checkpoint), `trainable()` (the parameters to optimise),
-  `loss(batch, g) -> (loss, {name: float})`, and optionally `after_step(progress)` (EMA updates)
-  and `validate(batch, g) -> {name: float}`.
+  `loss(batch, g) -> (loss, {name: float})`, and optionally `after_step(progress)` (EMA updates),
+  `validate(batch, g) -> {name: float}` and `clip_groups() -> {name: [parameters]}` (parameter groups
+  whose gradients are clipped each on its own to `grad_clip`, logged as `grad_norm` for the first and
+  `grad_norm_<name>` for the others; default: one group, every trainable parameter).
 """
 
 from __future__ import annotations
@@ -74,6 +76,17 @@ def lr_at(step: int, optim: OptimConfig, total: int, warmup: int) -> float:
         return optim.lr * (step + 1) / warmup
     t = (step - warmup) / max(1, total - warmup)
     return optim.min_lr + 0.5 * (optim.lr - optim.min_lr) * (1 + math.cos(math.pi * min(t, 1.0)))
+
+
+def clip_gradients(groups: dict[str, list[nn.Parameter]], max_norm: float) -> dict[str, torch.Tensor]:
+    """Clip each group's gradients to `max_norm` (their global L2 norm; 0: no clipping) on its own, so
+    that one group's large gradient does not scale down another's update; the norms before clipping, as
+    `grad_norm` (the first group) and `grad_norm_<name>` (the others)."""
+    norms = {}
+    for i, (name, params) in enumerate(groups.items()):
+        key = "grad_norm" if i == 0 else f"grad_norm_{name}"
+        norms[key] = torch.nn.utils.clip_grad_norm_(params, max_norm) if max_norm > 0 else torch.tensor(0.0)
+    return norms
 
 
 def make_optimizer(params: list[nn.Parameter], optim: OptimConfig) -> torch.optim.AdamW:
@@ -216,6 +229,7 @@ def _fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_di
     objective.module.to(device)
     params = objective.trainable()
     opt = make_optimizer(params, optim)
+    clip_groups = objective.clip_groups() if hasattr(objective, "clip_groups") else {"": params}
     sampler = EpochBatchSampler(len(dataset), optim.batch_size, run.seed, rank, world)
     total, warmup = schedule(optim, len(sampler))
     step, epoch, batch_pos, resumed = 0, 0, 0, None
@@ -287,7 +301,7 @@ def _fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_di
                 loss, parts = model(_to(b, device), g)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, optim.grad_clip) if optim.grad_clip > 0 else torch.tensor(0.0)
+            grad_norms = clip_gradients(clip_groups, optim.grad_clip)
             opt.step()
             if hasattr(objective, "after_step"):
                 objective.after_step((step + 1) / total)
@@ -300,7 +314,7 @@ def _fit(objective, dataset: Dataset, optim: OptimConfig, run: RunConfig, run_di
             if step % run.log_every == 0 or step == stop:
                 now = time.perf_counter()
                 row = {"step": step, "epoch": epoch, "lr": lr, "loss": last_loss, **parts,
-                       "grad_norm": float(grad_norm), "samples_per_s": n_log / max(now - t_log, 1e-9)}
+                       **{k: float(v) for k, v in grad_norms.items()}, "samples_per_s": n_log / max(now - t_log, 1e-9)}
                 t_log, n_log = now, 0
                 if step % run.ckpt_every == 0 or step == stop:
                     row.update(validate())

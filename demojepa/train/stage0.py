@@ -68,6 +68,16 @@ class Stage0Objective:
     def trainable(self):
         return list(self.module.parameters())
 
+    def clip_groups(self):
+        """F_wm's parameters and, with `stage0.clip_probe_apart`, the state probe's apart: the probe
+        shares no weight with F_wm, but its gradient is ~30x F_wm's, so under one global clip it decides
+        how much of F_wm's update survives (README, a stage 0 stuck at copy-last)."""
+        probe = self.module.state_probe
+        if probe is None or not self.cfg.stage0.clip_probe_apart:
+            return {"": self.trainable()}
+        ids = {id(p) for p in probe.parameters()}
+        return {"": [p for p in self.trainable() if id(p) not in ids], "probe": list(probe.parameters())}
+
     def _h(self, batch):
         if "h" in batch:
             return batch["h"]
