@@ -17,6 +17,11 @@ SPLIT=(--set "split.stage1_tasks=[reach,push_button,close_drawer]" --set "split.
 # length (3: the oracle 0.33 -> 0.42 over 2 on the same model and scenes, README "the step limit")
 LOOP=(--set imitate.hold_last=true --set imitate.max_steps_factor="${STEPS_FACTOR:-3}")
 mkdir -p "$R"
-# run a step, its --json summary to FILE only when it succeeds: a killed step leaves the previous
-# summary intact (the step itself resumes on the next run)
-save() { local out="$1"; shift; "$@" > "$out.part" && mv "$out.part" "$out"; }
+# run a step, its --json summary to FILE only when it succeeds: a killed step leaves no summary and
+# resumes on the next run; a step whose summary exists is finished and skipped (so a run directory
+# trained before a preset's default changed is not refused for its config; delete FILE to redo a step)
+save() {
+    local out="$1"; shift
+    if [ -f "$out" ]; then echo "done before: $out" >&2; return 0; fi
+    "$@" > "$out.part" && mv "$out.part" "$out"
+}

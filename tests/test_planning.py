@@ -278,6 +278,7 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     res = runner.invoke(app, args[:m] + ["-m", "oracle"] + args[m + 6:])
     again = json.loads(res.stdout[res.stdout.index("{"):])
     assert again["rollouts"] == 3 and set(again["per_task"]["push_button"]) >= {"demojepa", "oracle", "random"}
+    assert summary["episodes_per_task"] == again["episodes_per_task"] == {"push_button": 1}   # scenes reported
     # a second evaluation into a directory another one is writing is refused, the log untouched
     from pipelines.locking import locked_directory
 

@@ -142,6 +142,25 @@ def test_resume_gives_the_same_next_loss(store, cfg, encoder_run, tmp_path):
     assert rows == sorted(set(rows)) == [2, 4, 6, 8, 10, 12]                       # no duplicate rows
 
 
+def test_the_state_probe_clipped_apart_leaves_the_world_model_its_own_update(store, encoder_run, tmp_path):
+    # F_wm and the probe share no weight; apart, F_wm trains the same whatever the probe's loss weighs,
+    # under one global clip a heavier probe scales F_wm's update down (README, a stage 0 stuck at copy-last)
+    def wm_after(name, **over):
+        c = load_config("tiny", {**SMALL, "stage0.optim.total": 6, "stage0.probe_weight": 10.0, **over})
+        result = train_stage0(store, c, tmp_path / name, encoder_run[0])
+        wm = load_world_model(tmp_path / name)[1]
+        return result, {k: v for k, v in wm.state_dict().items() if not k.startswith("state_probe.")}
+
+    apart, a = wm_after("apart", **{"stage0.clip_probe_apart": True})
+    light = wm_after("light", **{"stage0.clip_probe_apart": True, "stage0.probe_weight": 1.0})[1]
+    shared, b = wm_after("shared", **{"stage0.clip_probe_apart": False})
+    assert all(torch.equal(a[k], light[k]) for k in a)
+    assert not all(torch.equal(a[k], b[k]) for k in a)
+    row = apart.history[-1]
+    assert row["grad_norm_probe"] > 1.0 > row["grad_norm"]       # the probe's own norm, and F_wm's under the clip
+    assert "grad_norm_probe" not in shared.history[-1] and shared.history[-1]["grad_norm"] > 1.0
+
+
 def test_bad_input_is_named(store, cfg, encoder_run, tmp_path):
     # a store without actions (a source store)
     src = tmp_path / "noact.zarr"

@@ -11,6 +11,7 @@ pretrain:
   optim: {batch_size: 32, lr: 4.25e-4, min_lr: 1.0e-6, weight_decay: 0.04, unit: epochs, total: 100, warmup: 5}
 world_model: {dim: 384, depth: 12, heads: 6, mlp_ratio: 4.0, frame_causal: true, state_probe: true}
 stage0:
+  clip_probe_apart: true   # the state probe's gradient clipped apart from F_wm's (README, a stage 0 stuck at copy-last)
   frames: 8
   rollout_steps: 2
   loss: smooth_l1

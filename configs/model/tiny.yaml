@@ -11,6 +11,7 @@ pretrain:
   optim: {batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 500, warmup: 20}
 world_model: {dim: 128, depth: 4, heads: 4, mlp_ratio: 4.0, frame_causal: true, state_probe: true}
 stage0:
+  clip_probe_apart: true   # the state probe's gradient clipped apart from F_wm's (README, a stage 0 stuck at copy-last)
   frames: 4
   rollout_steps: 2
   loss: smooth_l1         # quadratic below 0.05: most tokens do not move, see demojepa/world_model.py

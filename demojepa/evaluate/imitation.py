@@ -380,7 +380,10 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
         summary = summarise(every, reported, split)
         summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
                         **{flag: policies.get(flag) for flag in POLICY_METHODS},
-                        "pairs": str(pairs), "delta": delta, "episodes_per_task": episodes,
+                        "pairs": str(pairs), "delta": delta,
+                        # the scenes the report covers per task (also earlier invocations'), not this one's -n
+                        "episodes_per_task": {t: len({r["pair"] for r in every if r["task"] == t})
+                                              for t in sorted({r["task"] for r in every})},
                         "plan": cfg.plan.model_dump(mode="json"), "imitate": cfg.imitate.model_dump(mode="json"),
                         "out": str(out)})
         write_reports(out, summary, reported)
