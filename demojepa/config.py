@@ -269,15 +269,16 @@ class ImitateConfig(_Strict):
     max_steps: int = 0              # absolute step limit (0 = use the factor)
     grip_threshold: float = 0.3     # a planned dgripper above +t closes the gripper, below -t opens it
     lead: int = 1                   # control ticks the IK target runs ahead of the servos (their lag)
-    hold_last: bool = False         # at the demo's end keep planning to the last goal until success or the
-                                    # step limit (the paper's deploy code), instead of stopping there
+    hold_last: bool = False         # at the demo's end plan to the last goal until success / the step limit (paper's code)
+    command: Literal["commanded", "measured"] = "measured"   # an action moves the commanded / measured tool pose
+    max_lead: float = 0.03          # m, "commanded": the command's largest lead over the measured position
 
     @model_validator(mode="after")
     def _check(self):
-        if self.epsilon <= 0 or self.patience < 0 or self.max_steps < 0 or self.max_steps_factor <= 0:
-            raise ValueError("need epsilon > 0, patience >= 0, max_steps >= 0, max_steps_factor > 0")
-        if self.epsilon_scale < 0 or not 0 < self.grip_threshold < 1:
-            raise ValueError("need epsilon_scale >= 0 (0: use epsilon) and grip_threshold in (0, 1)")
+        if (min(self.epsilon, self.max_steps_factor, self.max_lead) <= 0 or min(self.patience, self.max_steps) < 0
+                or self.epsilon_scale < 0 or not 0 < self.grip_threshold < 1):
+            raise ValueError("need epsilon, max_steps_factor, max_lead > 0; patience, max_steps, epsilon_scale >= 0 "
+                             "(epsilon_scale 0: use epsilon); grip_threshold in (0, 1)")
         return self
 
 

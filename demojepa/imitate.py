@@ -26,12 +26,19 @@ features under the task's token). The loop does not care which: an actor maps `(
 to the next action.
 
 `TargetArm` is the target robot in its MuJoCo scene: an action `[dxyz, drpy, dgripper]` moves the
-measured tool pose `s_k` to `apply_action(s_k, a)` over the `CONTROL_HZ / fps` control ticks of one
-recorded frame -- straight line in position, slerp in rotation, each tick solved by differential
-IK (`pipelines.ik.IKTracker`) and tracked by the arm's joint servos (`Sim.step_ramp`)
--- and the gripper is a latched command: closed when dgripper > `grip_threshold`, opened when
-dgripper < -`grip_threshold` (a measured closing fraction of a grasp is below 1, so holding "the
-measured fraction" would let go). World frame, metres, radians.
+tool pose command `c_k` to `c_{k+1} = apply_action(c_k, a)` over the `CONTROL_HZ / fps` control ticks
+of one recorded frame -- straight line in position, slerp in rotation, each tick solved by
+differential IK (`pipelines.ik.IKTracker`, continuing from the last commanded joints) and tracked by
+the arm's joint servos (`Sim.step_ramp`). With `imitate.command = "commanded"` (the presets) `c_k`
+is the last command, its position pulled to within `max_lead` of the measured one (no windup), as
+the recorded demos were made: the servos' lag carries over from frame to frame instead of being
+lost, and a hand stopped by a button keeps pressing. With `"measured"` (the class default, the old
+executor) `c_k` is the measured pose `s_k`: each frame falls short by the lag, and a press stops
+where the contact holds the hand (README "the executor": recorded actions replay in 39 of 40
+held-out scenes against 33, push_button 10 against 0). The gripper is a latched command: closed
+when dgripper > `grip_threshold`, opened when dgripper < -`grip_threshold` (a measured closing
+fraction of a grasp is below 1, so holding "the measured fraction" would let go). World frame,
+metres, radians.
 """
 
 from __future__ import annotations
@@ -72,6 +79,7 @@ class TargetArm:
         self.tracker = IKTracker(self.sim.scene)
         self.gripper = 0.0  # latched command, closing fraction
         self.sim.command(self.sim.arm_q(), self.gripper)
+        self.command: np.ndarray | None = None   # (tool pose c_k (7,), joint command (dof,)), "commanded" only
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """(rgb (H, W, 3) uint8, state (7,)) of the current moment."""
@@ -93,25 +101,41 @@ class TargetArm:
         sim, R = self.sim, self.ticks
         action = np.asarray(action, dtype=np.float64)
         s = sim.state()
-        goal = apply_action(s, action)
+        start, q_prev = self._command_start(s)
+        goal = apply_action(start, action)
         if action[6] > self.cfg.grip_threshold:
             self.gripper = 1.0
         elif action[6] < -self.cfg.grip_threshold:
             self.gripper = 0.0
-        rots = Rotation.from_euler("xyz", np.stack([s[3:6], goal[3:6]]))
+        rots = Rotation.from_euler("xyz", np.stack([start[3:6], goal[3:6]]))
         slerp = Slerp([0.0, 1.0], rots)
-        q_prev = sim.arm_q()
         self.tracker.reset(sim.data.qpos, q_prev)
         for t in range(1, R + 1):
             u = min(t + self.cfg.lead, R) / R
             quat = slerp([u]).as_quat()[0]  # xyzw
-            pose = np.concatenate([(1 - u) * s[:3] + u * goal[:3], [quat[3], quat[0], quat[1], quat[2]]])
+            pose = np.concatenate([(1 - u) * start[:3] + u * goal[:3], [quat[3], quat[0], quat[1], quat[2]]])
             q, _, _ = self.tracker.step(pose)
             sim.command(q_prev, self.gripper)
             sim.step_ramp(q_prev, q)
             q_prev = q
             if not np.isfinite(sim.data.qpos).all():
                 raise RuntimeError("the simulation diverged")
+        if self.cfg.command == "commanded":
+            self.command = (goal, q_prev)
+
+    def _command_start(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tool pose c_k (7,), joint command (dof,)) an action starts from, given the measured state `s`:
+        the measured ones, or the last command with its position at most `max_lead` m ahead of `s`'s."""
+        if self.cfg.command == "measured" or self.command is None:
+            return s, self.sim.arm_q()
+        c, q = self.command
+        lead = c[:3] - s[:3]
+        n = float(np.linalg.norm(lead))
+        if n <= self.cfg.max_lead:
+            return c, q
+        c = c.copy()
+        c[:3] = s[:3] + lead * (self.cfg.max_lead / n)
+        return c, q
 
 
 # ---------------------------------------------------------------------- goal sources

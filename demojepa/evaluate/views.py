@@ -93,7 +93,7 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
         chosen = [(t, [e for e in range(store.n_episodes) if names[e] == t and kinds[e] == "demo"][:episodes])
                   for t in tasks]
         dirs = view_directions(camera)
-        cfg, cache = ImitateConfig(), SceneCache()
+        cfg, cache = ImitateConfig(command="measured"), SceneCache()   # servoing to a measured target
         fps, jitter = int(attrs["fps"]), float(attrs.get("config", {}).get("camera_jitter", 0.0))
         total, done = sum(len(eps) for _, eps in chosen), 0
         per_task = {}
