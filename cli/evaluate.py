@@ -147,7 +147,8 @@ def eval_imitate_cmd(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Results, videos and the resumable rollout log."),
     method: list[str] = typer.Option(["demojepa", "naive", "oracle"], "--method", "-m",
                                      help="Method(s): demojepa, demojepa-meanpool, naive, oracle, random (goal "
-                                     "sources for the CEM planner); dp, demo-dp, xskill, vpp (action policies)."),
+                                     "sources for the CEM planner); dp, demo-dp, xskill, vpp (action policies); "
+                                     "replay (the paired recording's own actions: the executor's ceiling)."),
     suite: str = typer.Option("all", help="grounding | bridging | zeroshot | all (by the predictor's task split)."),
     episodes: int = typer.Option(10, "--episodes", "-n", min=1, help="Held-out scenes per task (at most; 10 tell a "
                                  "rate of 0.3 from 0.6 at 95 %: the Wilson intervals are in the results)."),

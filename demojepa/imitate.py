@@ -17,7 +17,8 @@ Goal sources: `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
 `demojepa-meanpool` = the same with a mean-pool-fusion predictor; `naive` = `z^s_{i+Delta}` (plan
 straight to the source arm's latent); `oracle` = the paired *target* recording's latent of the
 frame matched to source frame `i + Delta` (privileged: for reference only); `random` = no goal,
-actions drawn from the planner's initial distribution (a floor). Actors: the CEM planner on the
+actions drawn from the planner's initial distribution (a floor); `replay` = no goal, the paired
+target recording's own actions (privileged: the executor's ceiling). Actors: the CEM planner on the
 world model (every method above but `random`), or an action policy (`demojepa.policy.PolicyActor`:
 `dp`, a Diffusion Policy with no goal; `demo-dp`, one conditioned on the Dreamer Predictor's
 goal, which advances as the planner's does; `xskill`, one conditioned on the skill its aligner
@@ -25,20 +26,7 @@ infers from the source video's skill snapshot; `vpp`, one conditioned on a video
 features under the task's token). The loop does not care which: an actor maps `(z^t, s^t, goal)`
 to the next action.
 
-`TargetArm` is the target robot in its MuJoCo scene: an action `[dxyz, drpy, dgripper]` moves the
-tool pose command `c_k` to `c_{k+1} = apply_action(c_k, a)` over the `CONTROL_HZ / fps` control ticks
-of one recorded frame -- straight line in position, slerp in rotation, each tick solved by
-differential IK (`pipelines.ik.IKTracker`, continuing from the last commanded joints) and tracked by
-the arm's joint servos (`Sim.step_ramp`). With `imitate.command = "commanded"` (the presets) `c_k`
-is the last command, its position pulled to within `max_lead` of the measured one (no windup), as
-the recorded demos were made: the servos' lag carries over from frame to frame instead of being
-lost, and a hand stopped by a button keeps pressing. With `"measured"` (the class default, the old
-executor) `c_k` is the measured pose `s_k`: each frame falls short by the lag, and a press stops
-where the contact holds the hand (README "the executor": recorded actions replay in 39 of 40
-held-out scenes against 33, push_button 10 against 0). The gripper is a latched command: closed
-when dgripper > `grip_threshold`, opened when dgripper < -`grip_threshold` (a measured closing
-fraction of a grasp is below 1, so holding "the measured fraction" would let go). World frame,
-metres, radians.
+The target arm that executes the actions is `demojepa.target_arm.TargetArm`.
 """
 
 from __future__ import annotations
@@ -50,92 +38,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation, Slerp
 
 from demojepa.config import ImitateConfig
-from demojepa.cem import CEMPlanner
+from demojepa.cem import CEMPlanner, PlanResult
 from demojepa.world_model import energy
+
 
 class ImitationError(ValueError):
     """The inputs cannot make a rollout (wrong task, step limit, missing model); says which."""
-
-
-# ---------------------------------------------------------------------- the target arm
-class TargetArm:
-    """The target arm in scene `(task, variation, seed)`, reset at home as the recorded episodes are.
-
-    `camera` and `camera_jitter` are those of the target store, so frames look like its frames."""
-
-    def __init__(self, robot: str, task: str, variation: int, seed: int, *, fps: int, camera, camera_jitter: float,
-                 cfg: ImitateConfig, cache=None):
-        from pipelines.episode import stage_scene
-        from pipelines.ik import IKTracker
-        from pipelines.sim import CONTROL_HZ
-
-        self.cfg = cfg
-        self.task, self.sim, _, self.renderer = stage_scene(robot, task, variation, seed, camera, camera_jitter,
-                                                            cache=cache)
-        self.ticks = CONTROL_HZ // fps
-        self.tracker = IKTracker(self.sim.scene)
-        self.gripper = 0.0  # latched command, closing fraction
-        self.sim.command(self.sim.arm_q(), self.gripper)
-        self.command: np.ndarray | None = None   # (tool pose c_k (7,), joint command (dof,)), "commanded" only
-
-    def observe(self) -> tuple[np.ndarray, np.ndarray]:
-        """(rgb (H, W, 3) uint8, state (7,)) of the current moment."""
-        state = self.state()
-        return self.renderer.render(self.sim.data).copy(), state
-
-    def state(self) -> np.ndarray:
-        """The measured tool state (7,) of the current moment, without rendering a frame."""
-        self.sim.refresh()
-        return self.sim.state()
-
-    def success(self) -> bool:
-        return bool(self.task.success(self.sim))
-
-    def execute(self, action: np.ndarray) -> None:
-        """Run one planned action for one recorded-frame period (see the module docstring)."""
-        from pipelines.actions import apply_action
-
-        sim, R = self.sim, self.ticks
-        action = np.asarray(action, dtype=np.float64)
-        s = sim.state()
-        start, q_prev = self._command_start(s)
-        goal = apply_action(start, action)
-        if action[6] > self.cfg.grip_threshold:
-            self.gripper = 1.0
-        elif action[6] < -self.cfg.grip_threshold:
-            self.gripper = 0.0
-        rots = Rotation.from_euler("xyz", np.stack([start[3:6], goal[3:6]]))
-        slerp = Slerp([0.0, 1.0], rots)
-        self.tracker.reset(sim.data.qpos, q_prev)
-        for t in range(1, R + 1):
-            u = min(t + self.cfg.lead, R) / R
-            quat = slerp([u]).as_quat()[0]  # xyzw
-            pose = np.concatenate([(1 - u) * start[:3] + u * goal[:3], [quat[3], quat[0], quat[1], quat[2]]])
-            q, _, _ = self.tracker.step(pose)
-            sim.command(q_prev, self.gripper)
-            sim.step_ramp(q_prev, q)
-            q_prev = q
-            if not np.isfinite(sim.data.qpos).all():
-                raise RuntimeError("the simulation diverged")
-        if self.cfg.command == "commanded":
-            self.command = (goal, q_prev)
-
-    def _command_start(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(tool pose c_k (7,), joint command (dof,)) an action starts from, given the measured state `s`:
-        the measured ones, or the last command with its position at most `max_lead` m ahead of `s`'s."""
-        if self.cfg.command == "measured" or self.command is None:
-            return s, self.sim.arm_q()
-        c, q = self.command
-        lead = c[:3] - s[:3]
-        n = float(np.linalg.norm(lead))
-        if n <= self.cfg.max_lead:
-            return c, q
-        c = c.copy()
-        c[:3] = s[:3] + lead * (self.cfg.max_lead / n)
-        return c, q
 
 
 # ---------------------------------------------------------------------- goal sources
@@ -218,19 +128,39 @@ class RandomActor:
         return self.planner.random(generator)
 
 
+class ReplayActor:
+    """The paired target recording's own actions (T, 7) in order, then zeros: no world model, no goal.
+    Through `TargetArm` it is the ceiling of any planner that reproduces the recording (`-m replay`,
+    privileged): what the executor can do with the recorded actions in the same scene."""
+
+    distance, view_weights = "l1", None
+
+    def __init__(self, actions: np.ndarray):
+        self.actions, self.k = torch.as_tensor(np.asarray(actions), dtype=torch.float32), 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def act(self, z_t, s_t, goal, generator=None, rgb=None) -> PlanResult:
+        a = self.actions[self.k] if self.k < len(self.actions) else torch.zeros(7)
+        self.k += 1
+        return PlanResult(a[None], [], float("nan"), torch.zeros(1, 7))
+
+
 # ---------------------------------------------------------------------- the registry
 @dataclass
 class Prompt:
     """What a goal source (or an actor) may use in one rollout: the source demo's latents `z_s`
     (N, tokens, D), Delta, the pair's frame map (target frame -> source frame), the paired target
-    recording's latents, computed on demand (only the privileged `oracle` reads them), and the
-    task's name (VPP's instruction)."""
+    recording's latents and actions, computed on demand (only the privileged `oracle` and `replay`
+    read them), and the task's name (VPP's instruction)."""
 
     z_s: torch.Tensor
     delta: int
     frame_map: np.ndarray
     target_latents: Callable[[], torch.Tensor]
     task: str = ""
+    target_actions: Callable[[], np.ndarray] | None = None   # the paired recording's (T, 7) (`replay`)
 
 
 @dataclass(frozen=True)
@@ -292,6 +222,17 @@ def _oracle(models, prompt: Prompt) -> GoalSource:
 @register_method("random", actor=lambda models, cfg, prompt: RandomActor(CEMPlanner(cfg.plan, models.world_model)))
 def _random(models, prompt: Prompt) -> GoalSource:
     return RandomGoals()
+
+
+def _replay_actor(models, cfg, prompt: Prompt) -> ReplayActor:
+    if prompt.target_actions is None:
+        raise ImitationError("replay needs the paired target recording's actions")
+    return ReplayActor(prompt.target_actions())
+
+
+@register_method("replay", actor=_replay_actor, goals=False)
+def _replay(models, prompt: Prompt) -> GoalSource:
+    return NoGoal()
 
 
 def _policy_actor(flag: str):

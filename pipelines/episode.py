@@ -235,7 +235,7 @@ def stage_scene(robot: str, task: str, variation: int, seed: int, camera: Camera
     and with `render` the cache's renderer of that camera.
 
     Recording (`start_episode`), replay on another arm (`pipelines.retarget.replay`) and closed-loop
-    imitation (`demojepa.imitate.TargetArm`) all start here, so one `(task, variation, seed, camera,
+    imitation (`demojepa.target_arm.TargetArm`) all start here, so one `(task, variation, seed, camera,
     camera_jitter)` gives the same objects and the same picture framing on every arm."""
     cache = cache or SceneCache()
     task_obj = get_task(task)

@@ -8,7 +8,8 @@ import torch
 from typer.testing import CliRunner
 
 from demojepa.config import ImitateConfig, PlanConfig
-from demojepa.imitate import ImitationError, NaiveGoals, OracleGoals, TargetArm, imitate, step_limit
+from demojepa.imitate import ImitationError, NaiveGoals, OracleGoals, imitate, step_limit
+from demojepa.target_arm import TargetArm
 from demojepa.cem import CEMPlanner, project
 from demojepa.world_model import energy
 
@@ -217,6 +218,53 @@ def test_target_arm_executes_actions_in_the_real_scene():
     assert arm.observe()[1][6] > 0.5
     arm.execute(np.array([0, 0, 0, 0, 0, 0, 0.05]))                           # below threshold: still closed
     assert arm.gripper == 1.0
+
+
+def test_the_commanded_executor_presses_into_a_contact_without_winding_up():
+    """Pushed down into the table, the command leads the stopped hand by at most max_lead (the measured
+    executor: by one action), and one step up lifts the hand at once."""
+    from pipelines.camera import CameraSpec
+    from pipelines.scene import TABLE_TOP_Z
+
+    leads = {}
+    for command in ("commanded", "measured"):
+        cfg = ImitateConfig(command=command, max_lead=0.03)
+        arm = TargetArm("panda", "push_button", 0, 0, fps=5, camera=CameraSpec(width=64, height=64),
+                        camera_jitter=0.0, cfg=cfg)
+        z0 = arm.state()[2]
+        for _ in range(30):
+            arm.execute(np.array([0, 0, -0.03, 0, 0, 0, 0]))
+        s = arm.state()
+        assert TABLE_TOP_Z < s[2] < z0 - 0.1, s      # went down and was stopped by the table, not through it
+        start, _ = arm._command_start(s)
+        leads[command] = s[2] - start[2]
+        assert np.linalg.norm(start[:3] - s[:3]) <= cfg.max_lead + 1e-9
+        arm.execute(np.array([0, 0, 0.03, 0, 0, 0, 0]))
+        arm.execute(np.array([0, 0, 0.03, 0, 0, 0, 0]))
+        assert arm.state()[2] > s[2] + 0.01, command      # no windup to unwind first
+    assert leads["commanded"] > 0.02 and leads["measured"] == 0.0, leads
+
+
+def test_replay_is_the_executors_ceiling_and_the_commanded_one_keeps_the_servo_lag(paired_runs, tmp_path):
+    """`-m replay` runs the paired recording's own actions through the closed loop's executor: with the
+    commanded executor they press the held-out button and end where the recording ends; the measured
+    executor loses the servos' lag every frame and ends farther off."""
+    from demojepa.evaluate.imitation import eval_imitation
+
+    d, cfg = paired_runs
+    final = {}
+    for command in ("commanded", "measured"):
+        c = cfg.to_dict()
+        c = type(cfg).from_dict({**c, "imitate": {**c["imitate"], "command": command, "max_steps_factor": 1.5}})
+        summary = eval_imitation(str(d / "s0"), str(d / "pairs.zarr"), tmp_path / command, c, methods=["replay"],
+                                 tasks=["push_button"], episodes=1, videos=0)
+        rec = [json.loads(x) for x in (tmp_path / command / "rollouts.jsonl").read_text().splitlines()]
+        assert len(rec) == 1 and rec[0]["method"] == "replay" and rec[0]["steps"] >= 1
+        final[command] = rec[0]["tcp_error_final_mm"]
+        if command == "commanded":
+            assert rec[0]["success"], rec[0]["reason"]
+            assert summary["per_task"]["push_button"]["replay"]["rate"] == 1.0
+    assert final["commanded"] < 5 and final["commanded"] < final["measured"], final
 
 
 @pytest.fixture(scope="module")

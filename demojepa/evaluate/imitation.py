@@ -202,7 +202,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
     import torch
 
     from demojepa.evaluate.tracking import closest_approach, first_shut, tracking
-    from demojepa.imitate import Prompt, TargetArm, demo_epsilon, imitate, make_actor
+    from demojepa.imitate import Prompt, demo_epsilon, imitate, make_actor
+    from demojepa.target_arm import TargetArm
     from pipelines.camera import CameraSpec
     from pipelines.tasks import get_task
 
@@ -226,7 +227,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
             return encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
 
     spec = METHODS[job.method]
-    prompt = Prompt(z_s, delta, pair["frame_map"], target_latents, job.task)
+    prompt = Prompt(z_s, delta, pair["frame_map"], target_latents, job.task,
+                    target_actions=lambda: pairs.target.frames("action", ts.start, ts.stop))
     goals = spec.build(models, prompt)
     follows = follows_goals(job.method)
     t_attrs = pairs.target.attrs

@@ -71,7 +71,7 @@ def view_sensitivity(store_path: str, embed: Callable[[np.ndarray], np.ndarray],
     one compares cameras on the same scenes). See the module docstring. Raises `StoreError` / `ValueError`
     naming the problem (no demos, a task the store lacks, a store without states to drive to)."""
     from demojepa.config import ImitateConfig
-    from demojepa.imitate import TargetArm
+    from demojepa.target_arm import TargetArm
     from pipelines.episode import SceneCache
     from pipelines.store import EpisodeStore, StoreError
 
