@@ -18,6 +18,24 @@ import numpy as np
 import zarr
 
 GOLDEN = Path(__file__).with_name("arrays.npz")
+TIMINGS = ("duration_s", "ik_ms")  # wall-clock figures, not behaviour
+# How far an array may be from its recording and still be the same behaviour: (atol, rtol) by name
+# suffix, first match; floats not named here within DEFAULT_ATOL. A CPU other than the recording one
+# rounds differently (another BLAS kernel under the IK's QP, others under torch), and a contact
+# amplifies it: measured on an AMD EPYC against the recording's Intel machine (2026-12-24), the largest
+# differences were 2.4e-4 in a gripper fraction and an action near a grasp, 2e-5 m in an object's pose,
+# 3e-6 in the tool pose, 0.16 in a solver warm start and 0.01 in a velocity of `sim_state`, and in the
+# GTCC run (10 torch steps) 1.4e-3 in progress, a third of a confidence, 2 frames in 5 of 114 matches.
+# A change of scene, camera, plan or motion moves these by millimetres to centimetres.
+DEFAULT_ATOL = 1e-3                  # m, rad, gripper fraction: 4x the largest cross-CPU difference
+TOLERANCE = {
+    "/sim_state": (0.5, 0.0),        # velocities and warm starts at a contact; its positions: the poses above
+    "gtcc/data/progress": (5e-3, 0.0),
+    "gtcc/data/confidence": (0.0, 0.5),
+    "gtcc/meta/episode_dtw_cost": (0.0, 0.5),
+    "gtcc/meta/episode_mean_confidence": (0.0, 0.05),
+}
+FRAME_MAP_SLACK = 2                  # frames a GTCC match may move (measured: 2, in 5 of 114 frames)
 TASKS = ["push_button", "reach"]
 SIZE = 32
 
@@ -31,6 +49,34 @@ def _group_arrays(group, prefix: str) -> dict[str, np.ndarray]:
     out = {f"{prefix}/{name}": _plain(np.asarray(a[...])) for name, a in sorted(group.arrays(), key=lambda m: m[0])}
     for sub_name, sub in sorted(group.groups(), key=lambda m: m[0]):
         out |= _group_arrays(sub, f"{prefix}/{sub_name}")
+    return out
+
+
+def differences(got: dict[str, np.ndarray], expected: dict[str, np.ndarray]) -> list[str]:
+    """One line per array of `got` that is not `expected`'s behaviour (missing, other shape or dtype,
+    or outside its tolerance above); wall-clock figures are not compared."""
+    names = sorted(k for k in expected if not any(t in k for t in TIMINGS))
+    out = [f"{k}: missing" for k in names if k not in got]
+    out += [f"{k}: not in the recording" for k in sorted(got) if k not in expected and not any(t in k for t in TIMINGS)]
+    for k in (k for k in names if k in got):
+        a, b = got[k], expected[k]
+        if a.shape != b.shape or a.dtype != b.dtype:
+            out.append(f"{k}: {a.dtype}{a.shape} against the recorded {b.dtype}{b.shape}")
+        elif k.endswith("/rgb"):
+            # renderers may differ by a rounding step; any change of scene, camera or motion is far larger
+            if np.abs(a.astype(np.int16) - b).mean() >= 0.5:
+                out.append(f"{k}: mean pixel difference {np.abs(a.astype(np.int16) - b).mean():.2f}")
+        elif k.endswith("gtcc/data/frame_map"):
+            if np.abs(a.astype(np.int64) - b).max(initial=0) > FRAME_MAP_SLACK:
+                out.append(f"{k}: a match moved {np.abs(a.astype(np.int64) - b).max()} frames")
+        elif a.dtype.kind == "f":
+            atol, rtol = next((t for s, t in TOLERANCE.items() if k.endswith(s)), (DEFAULT_ATOL, 0.0))
+            bad = ~np.isclose(a, b, rtol=rtol, atol=atol)
+            if bad.any():
+                out.append(f"{k}: {int(bad.sum())} of {bad.size} values off, by up to "
+                           f"{np.abs(a.astype(np.float64) - b)[bad].max():.3g}")
+        elif not np.array_equal(a, b):
+            out.append(f"{k}: {int((a != b).sum())} of {a.size} values differ")
     return out
 
 
