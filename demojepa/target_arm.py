@@ -4,13 +4,14 @@
 tool pose command `c_k` to `c_{k+1} = apply_action(c_k, a)` over the `CONTROL_HZ / fps` control ticks
 of one recorded frame -- straight line in position, slerp in rotation, each tick solved by
 differential IK (`pipelines.ik.IKTracker`, continuing from the last commanded joints) and tracked by
-the arm's joint servos (`Sim.step_ramp`). With `imitate.command = "commanded"` (the presets) `c_k`
-is the last command, its position pulled to within `max_lead` of the measured one (no windup), as
-the recorded demos were made: the servos' lag carries over from frame to frame instead of being
-lost, and a hand stopped by a button keeps pressing. With `"measured"` (the class default, the old
-executor) `c_k` is the measured pose `s_k`: each frame falls short by the lag, and a press stops
-where the contact holds the hand (README "the executor": recorded actions replay in 39 of 40
-held-out scenes against 33, push_button 10 against 0). The gripper is a latched command: closed
+the arm's joint servos (`Sim.step_ramp`). With `"measured"` (`imitate.command`'s default and the
+presets') `c_k` is the measured pose `s_k`: each frame falls short by the servos' lag, and a press
+stops where the contact holds the hand. With `"commanded"` `c_k` is the last command, its position
+pulled to within `max_lead` of the measured one, as the recorded demos were made: the lag carries
+over from frame to frame and a hand stopped by a button keeps pressing. Recorded actions replay in
+39 of 40 held-out scenes with it against 24 (push_button 10 against 0), but the planner, which sees
+only the measured frame, steers worse with the lag it cannot see (README "the executor": the oracle
+11 of 30 against 16 on one world model). The gripper is a latched command: closed
 when dgripper > `grip_threshold`, opened when dgripper < -`grip_threshold` (a measured closing
 fraction of a grasp is below 1, so holding "the measured fraction" would let go). World frame,
 metres, radians.

@@ -29,6 +29,6 @@ split:   # the paper's simulation split: grounding = both stages, bridging = sta
   stage1_tasks: [basketball_in_hoop, change_channel, close_box, push_button, pick_and_lift, slide_block_to_target, pick_up_cup]
   stage2_tasks: [basketball_in_hoop, change_channel, close_box]
 plan: {horizon: 2, samples: 200, elites: 20, iterations: 5, momentum: 0.1, distance: l1, freeze_rotation: true}
-imitate: {epsilon: 0.06, patience: 0, max_steps_factor: 2.0, grip_threshold: 0.3, command: commanded}
+imitate: {epsilon: 0.06, patience: 0, max_steps_factor: 2.0, grip_threshold: 0.3}
 data: {key: rgb, val_fraction: 0.1, workers: 4, in_memory: true}
 run: {seed: 0, log_every: 20, ckpt_every: 1000, keep_checkpoints: 2, bf16: true}

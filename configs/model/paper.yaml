@@ -32,6 +32,6 @@ split:   # the paper's simulation split: grounding = both stages, bridging = sta
   stage2_tasks: [basketball_in_hoop, change_channel, close_box]
 # The paper gives no CEM settings; these are V-JEPA 2-AC-scale (800 samples, 10 elites, 10 iterations).
 plan: {horizon: 2, samples: 800, elites: 10, iterations: 10, momentum: 0.1, distance: l1, freeze_rotation: true}
-imitate: {epsilon: 0.06, patience: 0, max_steps_factor: 2.0, grip_threshold: 0.3, command: commanded}
+imitate: {epsilon: 0.06, patience: 0, max_steps_factor: 2.0, grip_threshold: 0.3}
 data: {key: rgb, val_fraction: 0.1, workers: 8, in_memory: false}
 run: {seed: 0, log_every: 50, ckpt_every: 2000, keep_checkpoints: 3, bf16: true}

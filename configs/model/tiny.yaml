@@ -27,6 +27,6 @@ stage2:
   optim: {batch_size: 16, lr: 3.0e-4, min_lr: 1.0e-5, weight_decay: 0.04, unit: steps, total: 200, warmup: 10}
 split: {stage1_tasks: [], stage2_tasks: []}   # every task in both stages (the paper's split: base / paper)
 plan: {horizon: 2, samples: 64, elites: 8, iterations: 3, momentum: 0.1, distance: l1, freeze_rotation: true}
-imitate: {epsilon: 0.06, patience: 0, max_steps_factor: 2.0, grip_threshold: 0.3, command: commanded}
+imitate: {epsilon: 0.06, patience: 0, max_steps_factor: 2.0, grip_threshold: 0.3}
 data: {key: rgb, val_fraction: 0.15, workers: 0, in_memory: true}
 run: {seed: 0, log_every: 10, ckpt_every: 200, keep_checkpoints: 2}
