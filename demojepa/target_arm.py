@@ -89,7 +89,8 @@ class TargetArm:
 
     def _command_start(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tool pose c_k (7,), joint command (dof,)) an action starts from, given the measured state `s`:
-        the measured ones, or the last command with its position at most `max_lead` m ahead of `s`'s."""
+        the measured ones, or the last command with its position at most `max_lead` m ahead of `s`'s;
+        a command pulled back starts the IK from the measured joints (its own joints are further ahead)."""
         if self.cfg.command == "measured" or self.command is None:
             return s, self.sim.arm_q()
         c, q = self.command
@@ -99,4 +100,4 @@ class TargetArm:
             return c, q
         c = c.copy()
         c[:3] = s[:3] + lead * (self.cfg.max_lead / n)
-        return c, q
+        return c, self.sim.arm_q()
