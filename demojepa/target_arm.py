@@ -3,7 +3,7 @@
 `TargetArm` is the target robot in its MuJoCo scene: an action `[dxyz, drpy, dgripper]` moves the
 tool pose command `c_k` to `c_{k+1} = apply_action(c_k, a)` over the `CONTROL_HZ / fps` control ticks
 of one recorded frame -- straight line in position, slerp in rotation, each tick solved by
-differential IK (`pipelines.ik.IKTracker`, continuing from the last commanded joints) and tracked by
+differential IK (`pipelines.ik.IKTracker`, from the joints `c_k` was solved at) and tracked by
 the arm's joint servos (`Sim.step_ramp`). With `"measured"` (`imitate.command`'s default and the
 presets') `c_k` is the measured pose `s_k`: each frame falls short by the servos' lag, and a press
 stops where the contact holds the hand. With `"commanded"` `c_k` is the last command, its position

@@ -55,20 +55,22 @@ def _group_arrays(group, prefix: str) -> dict[str, np.ndarray]:
 def differences(got: dict[str, np.ndarray], expected: dict[str, np.ndarray]) -> list[str]:
     """One line per array of `got` that is not `expected`'s behaviour (missing, other shape or dtype,
     or outside its tolerance above); wall-clock figures are not compared."""
-    names = sorted(k for k in expected if not any(t in k for t in TIMINGS))
-    out = [f"{k}: missing" for k in names if k not in got]
-    out += [f"{k}: not in the recording" for k in sorted(got) if k not in expected and not any(t in k for t in TIMINGS)]
-    for k in (k for k in names if k in got):
+    def compared(names):
+        return sorted(k for k in names if not any(t in k for t in TIMINGS))
+
+    out = [f"{k}: missing" for k in compared(expected) if k not in got]
+    out += [f"{k}: not in the recording" for k in compared(got) if k not in expected]
+    for k in (k for k in compared(expected) if k in got):
         a, b = got[k], expected[k]
         if a.shape != b.shape or a.dtype != b.dtype:
             out.append(f"{k}: {a.dtype}{a.shape} against the recorded {b.dtype}{b.shape}")
         elif k.endswith("/rgb"):
             # renderers may differ by a rounding step; any change of scene, camera or motion is far larger
-            if np.abs(a.astype(np.int16) - b).mean() >= 0.5:
-                out.append(f"{k}: mean pixel difference {np.abs(a.astype(np.int16) - b).mean():.2f}")
+            if (mean := np.abs(a.astype(np.int16) - b).mean()) >= 0.5:
+                out.append(f"{k}: mean pixel difference {mean:.2f}")
         elif k.endswith("gtcc/data/frame_map"):
-            if np.abs(a.astype(np.int64) - b).max(initial=0) > FRAME_MAP_SLACK:
-                out.append(f"{k}: a match moved {np.abs(a.astype(np.int64) - b).max()} frames")
+            if (moved := np.abs(a.astype(np.int64) - b).max(initial=0)) > FRAME_MAP_SLACK:
+                out.append(f"{k}: a match moved {moved} frames")
         elif a.dtype.kind == "f":
             atol, rtol = next((t for s, t in TOLERANCE.items() if k.endswith(s)), (DEFAULT_ATOL, 0.0))
             bad = ~np.isclose(a, b, rtol=rtol, atol=atol)
