@@ -26,7 +26,7 @@
 source "$(dirname "$0")/recipe_env.sh" "$@"
 DEMOS="${DEMOS:-40}"
 PLAY="${PLAY:-25}"
-S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000 (README)
+S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000; 12000 steered no better (README)
 DATA_CONFIG="${DATA_CONFIG:-configs/data/workspace.yaml}"   # the camera (and arm): a new OUT per value
 VIEWS="${VIEWS:-1}"            # views stacked in a frame, each encoded alone (encoder.views; later stages read it off the encoder)
 STOP="${STOP_AFTER:-}"
