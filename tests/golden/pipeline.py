@@ -58,9 +58,10 @@ def differences(got: dict[str, np.ndarray], expected: dict[str, np.ndarray]) -> 
     def compared(names):
         return sorted(k for k in names if not any(t in k for t in TIMINGS))
 
-    out = [f"{k}: missing" for k in compared(expected) if k not in got]
+    names = compared(expected)
+    out = [f"{k}: missing" for k in names if k not in got]
     out += [f"{k}: not in the recording" for k in compared(got) if k not in expected]
-    for k in (k for k in compared(expected) if k in got):
+    for k in (k for k in names if k in got):
         a, b = got[k], expected[k]
         if a.shape != b.shape or a.dtype != b.dtype:
             out.append(f"{k}: {a.dtype}{a.shape} against the recorded {b.dtype}{b.shape}")
