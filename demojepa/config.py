@@ -270,8 +270,8 @@ class ImitateConfig(_Strict):
     grip_threshold: float = 0.3     # a planned dgripper above +t closes the gripper, below -t opens it
     lead: int = 1                   # control ticks the IK target runs ahead of the servos (their lag)
     hold_last: bool = False         # at the demo's end plan to the last goal until success / the step limit (paper's code)
-    command: Literal["commanded", "measured"] = "measured"   # an action moves the commanded / measured tool pose
-    max_lead: float = 0.03          # m, "commanded": the command's largest lead over the measured position
+    command: Literal["commanded", "measured", "measured_lead"] = "measured"   # see demojepa/target_arm.py
+    max_lead: float = 0.03          # m, "commanded" / "measured_lead": the largest lead over the measured position
 
     @model_validator(mode="after")
     def _check(self):

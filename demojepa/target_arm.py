@@ -8,7 +8,8 @@ the arm's joint servos (`Sim.step_ramp`). With `"measured"` (`imitate.command`'s
 presets') `c_k` is the measured pose `s_k`: each frame falls short by the servos' lag, and a press
 stops where the contact holds the hand. With `"commanded"` `c_k` is the last command, its position
 pulled to within `max_lead` of the measured one, as the recorded demos were made: the lag carries
-over from frame to frame and a hand stopped by a button keeps pressing. Recorded actions replay in
+over from frame to frame and a hand stopped by a button keeps pressing. `"measured_lead"` keeps that
+position lead alone: orientation and joints are the measured ones, as with `"measured"`. Recorded actions replay in
 39 of 40 held-out scenes with it against 24 (push_button 10 against 0), but the planner, which sees
 only the measured frame, steers worse with the lag it cannot see (README "the executor": the oracle
 11 of 30 against 16 on one world model). The gripper is a latched command: closed
@@ -84,18 +85,24 @@ class TargetArm:
             q_prev = q
             if not np.isfinite(sim.data.qpos).all():
                 raise RuntimeError("the simulation diverged")
-        if self.cfg.command == "commanded":
+        if self.cfg.command != "measured":
             self.command = (goal, q_prev)
 
     def _command_start(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tool pose c_k (7,), joint command (dof,)) an action starts from, given the measured state `s`:
-        the measured ones, or the last command with its position at most `max_lead` m ahead of `s`'s;
-        a command pulled back starts the IK from the measured joints (its own joints are further ahead)."""
+        the measured ones; or ("commanded") the last command with its position at most `max_lead` m ahead
+        of `s`'s, a command pulled back starting the IK from the measured joints (its own are further
+        ahead); or ("measured_lead") the measured pose and joints with the last command's position lead
+        over `s`, at most `max_lead` m, added: the lag carries over in position only."""
         if self.cfg.command == "measured" or self.command is None:
             return s, self.sim.arm_q()
         c, q = self.command
         lead = c[:3] - s[:3]
         n = float(np.linalg.norm(lead))
+        if self.cfg.command == "measured_lead":
+            c = s.copy()
+            c[:3] = s[:3] + lead * min(1.0, self.cfg.max_lead / max(n, 1e-12))
+            return c, self.sim.arm_q()
         if n <= self.cfg.max_lead:
             return c, q
         c = c.copy()

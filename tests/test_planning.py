@@ -222,12 +222,13 @@ def test_target_arm_executes_actions_in_the_real_scene():
 
 def test_the_commanded_executor_presses_into_a_contact_without_winding_up():
     """Pushed down into the table, the command leads the stopped hand by at most max_lead (the measured
-    executor: by one action), and one step up lifts the hand at once."""
+    executor: by nothing), its orientation the measured one with `measured_lead`, and one step up lifts
+    the hand at once."""
     from pipelines.camera import CameraSpec
     from pipelines.scene import TABLE_TOP_Z
 
     leads = {}
-    for command in ("commanded", "measured"):
+    for command in ("commanded", "measured", "measured_lead"):
         cfg = ImitateConfig(command=command, max_lead=0.03)
         arm = TargetArm("panda", "push_button", 0, 0, fps=5, camera=CameraSpec(width=64, height=64),
                         camera_jitter=0.0, cfg=cfg)
@@ -239,10 +240,12 @@ def test_the_commanded_executor_presses_into_a_contact_without_winding_up():
         start, _ = arm._command_start(s)
         leads[command] = s[2] - start[2]
         assert np.linalg.norm(start[:3] - s[:3]) <= cfg.max_lead + 1e-9
+        if command == "measured_lead":
+            assert np.array_equal(start[3:], s[3:])
         arm.execute(np.array([0, 0, 0.03, 0, 0, 0, 0]))
         arm.execute(np.array([0, 0, 0.03, 0, 0, 0, 0]))
         assert arm.state()[2] > s[2] + 0.01, command      # no windup to unwind first
-    assert leads["commanded"] > 0.02 and leads["measured"] == 0.0, leads
+    assert min(leads["commanded"], leads["measured_lead"]) > 0.02 and leads["measured"] == 0.0, leads
 
 
 def test_replay_is_the_executors_ceiling_and_the_commanded_one_keeps_the_servo_lag(paired_runs, tmp_path):
