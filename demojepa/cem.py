@@ -157,6 +157,14 @@ class CEMPlanner:
         return e.float().cpu()
 
     @torch.inference_mode()
+    def predict(self, z_t: torch.Tensor, s_t: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """F_wm's latents (N, D) of the next frame after one world-model action (7,) from (z_t, s_t): the
+        closed loop compares them with the frame the arm then shows (on-policy model error)."""
+        s_t = torch.as_tensor(s_t, dtype=torch.float32).to(self.device)
+        a = torch.as_tensor(action, dtype=torch.float32).reshape(1, 1, 7).to(self.device)
+        return self.world_model.rollout(z_t.to(self.device), s_t, a)[0, -1].float().cpu()
+
+    @torch.inference_mode()
     def plan(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,
              generator: torch.Generator | None = None) -> PlanResult:
         """z_t, goal: (N, D) latents; s_t: (7,) state. Returns the planned sequence (H, 7)."""

@@ -273,7 +273,10 @@ def _vpp(models, prompt: Prompt) -> GoalSource:
 class StepLog:
     """One executed step k: source index `i` of the active goal after the step, distance
     `D = d(z_next, goal)` to the goal planned toward, CEM energies per iteration, the executed
-    action, whether `i` advanced, and the arm's measured state after the step (7,)."""
+    action, whether `i` advanced, and the arm's measured state after the step (7,). With a world-model
+    actor, on the planner's distance: `predicted`, d(F_wm(z, s, a), goal), the distance F_wm promised for
+    the executed action; `model_error`, d(F_wm(z, s, a), z_next), how far the frame the arm then showed
+    is from F_wm's prediction; `copy_error`, d(z, z_next), the same for copying the current frame."""
 
     k: int
     i: int
@@ -282,6 +285,9 @@ class StepLog:
     action: list[float]
     advanced: bool
     state: list[float] = field(default_factory=list)
+    predicted: float | None = None
+    model_error: float | None = None
+    copy_error: float | None = None
 
 
 @dataclass
@@ -305,7 +311,19 @@ class Rollout:
                 "advances": sum(s.advanced for s in self.log), "seconds": self.seconds,
                 "energy_first_iter": float(np.mean([x[0] for x in e])) if e else None,
                 "energy_last_iter": float(np.mean([x[-1] for x in e])) if e else None,
-                "distance_mean": _mean([s.distance for s in self.log if s.distance is not None])}
+                "distance_mean": _mean([s.distance for s in self.log if s.distance is not None]),
+                **onpolicy(self.log)}
+
+
+def onpolicy(log: list[StepLog]) -> dict:
+    """A rollout's on-policy world-model figures (`StepLog`; None without a world-model actor):
+    `onpolicy_copy_last_ratio`, mean model error over mean copy error on the states the loop visited
+    with the actions it chose (`eval world-model`'s held-out copy-last ratio, off the recordings), and
+    `predicted_mean`, the mean goal distance F_wm promised, beside `distance_mean`, the one realised."""
+    m = [s for s in log if s.model_error is not None]
+    copy = sum(s.copy_error for s in m)
+    return {"onpolicy_copy_last_ratio": sum(s.model_error for s in m) / copy if m and copy > 0 else None,
+            "predicted_mean": _mean([s.predicted for s in m if s.predicted is not None])}
 
 
 def _mean(xs: list[float]) -> float | None:
@@ -375,13 +393,21 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
         z = encode(rgb)
         i, waited = 0, 0
         goal = goals.goal(i, z)
+        predict = getattr(actor, "predict", None)      # a world-model actor: on-policy model figures
+
+        def d(a: torch.Tensor, b: torch.Tensor) -> float:   # the planner's distance (an actor with goals has one)
+            return float(energy(a, b, actor.distance, actor.view_weights))
+
         for k in range(limit):
             plan = actor.act(z, torch.as_tensor(s, dtype=torch.float32), goal, gen, rgb=rgb)
             action = plan.actions[0].double().numpy()
+            z_pred = None if predict is None else predict(z, s, plan.actions[0])
             arm.execute(action)
             rgb, s = arm.observe()
             z_next = encode(rgb)
-            D = None if goal is None else float(energy(z_next, goal, actor.distance, actor.view_weights))
+            D = None if goal is None else d(z_next, goal)
+            model = {} if z_pred is None else {"model_error": d(z_pred, z_next), "copy_error": d(z, z_next),
+                                               "predicted": None if goal is None else d(z_pred, goal)}
             waited += 1
             advanced = D is not None and (D < epsilon or (cfg.patience > 0 and waited >= cfg.patience))
             if advanced:
@@ -389,7 +415,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
             walked = i + delta > source_length - 1      # the last goal was reached: the demo is walked through
             if walked and cfg.hold_last:
                 i = source_length - 1 - delta          # keep planning to the last goal
-            entry = StepLog(k, i, D, plan.energies, action.tolist(), advanced, np.asarray(s, float).tolist())
+            entry = StepLog(k, i, D, plan.energies, action.tolist(), advanced, np.asarray(s, float).tolist(), **model)
             out.log.append(entry)
             out.frames.append(rgb)
             out.shown.append(min(i + delta, source_length - 1))

@@ -177,6 +177,18 @@ def test_goal_advances_exactly_when_the_distance_is_below_epsilon():
     assert [s.advanced for s in patient.log][:6] == [False, False, True, False, False, True]
 
 
+def test_the_loop_measures_its_world_model_on_the_states_it_visits():
+    """An exact world model predicts the frames the arm then shows (on-policy ratio 0); against an arm
+    that moves a third of each action it promised the whole action (model error 2/3 of it, copying
+    the current frame 1/3: ratio 2) and goal distances the arm did not realise."""
+    exact = _loop(1.0, ImitateConfig(epsilon=0.005))
+    assert all(s.model_error < 1e-6 < s.copy_error for s in exact.log)
+    assert exact.summary()["onpolicy_copy_last_ratio"] < 1e-4
+    slow = _loop(1 / 3, ImitateConfig(epsilon=0.005, max_steps=40)).summary()
+    assert slow["onpolicy_copy_last_ratio"] == pytest.approx(2.0, rel=1e-3)
+    assert slow["predicted_mean"] < slow["distance_mean"]
+
+
 def test_a_crashing_arm_is_a_failed_rollout_with_its_reason():
     class Diverging(PointArm):
         def execute(self, action):
@@ -308,6 +320,12 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
         assert near["button"]["gripper"] == r["log"][near["button"]["step"]]["state"][6]
     planned = [r for r in recs if r["method"] != "random"]
     assert all(len(s["energies"]) == 2 for r in planned for s in r["log"])
+    # the world model on the states the loop visited (`StepLog`); the random floor has none
+    assert all(s["model_error"] >= 0 and s["copy_error"] >= 0 for r in planned for s in r["log"])
+    assert all(r["onpolicy_copy_last_ratio"] > 0 for r in planned)
+    assert [r["onpolicy_copy_last_ratio"] for r in recs if r["method"] == "random"] == [None]
+    assert summary["per_method"]["oracle"]["onpolicy_copy_last_ratio"] > 0
+    assert "world model on the visited states" in (tmp_path / "ev" / "results.md").read_text()
     row = summary["per_task"]["push_button"]
     assert set(row) >= {"suite", "demojepa", "oracle", "random"} and row["suite"] == "grounding"
     assert row["oracle"]["tcp_error_final_mm"] == recs[[r["method"] for r in recs].index("oracle")]["tcp_error_final_mm"]

@@ -42,7 +42,9 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
     }
     per_method = {m: {"progress": _mean([_progress(r) for r in rs if _follows_goals(r)]),
                       "distance_mean": _mean([r.get("distance_mean") for r in rs]),
-                      "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")])}
+                      "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")]),
+                      # F_wm's next-frame error over copy-last's on the states the loop visited (`imitate.onpolicy`)
+                      "onpolicy_copy_last_ratio": _mean([r.get("onpolicy_copy_last_ratio") for r in rs])}
                   for m in methods if (rs := [r for r in records if r["method"] == m])}
     if "oracle" in methods and "random" in methods:
         sanity["oracle_minus_random_per_task"] = {
@@ -141,6 +143,10 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
     lines.append("| | seconds per planned action | " + " | ".join(
         f"{per[m]['seconds_per_step']:.2f}" if per.get(m, {}).get("seconds_per_step") is not None else "-"
         for m in methods) + " |")
+    if any(per.get(m, {}).get("onpolicy_copy_last_ratio") is not None for m in methods):
+        lines.append("| | world model on the visited states, next-frame error / copy-last's | " + " | ".join(
+            f"{per[m]['onpolicy_copy_last_ratio']:.2f}" if per.get(m, {}).get("onpolicy_copy_last_ratio") is not None
+            else "-" for m in methods) + " |")
     lines += ["", "Success rate (successes / rollouts) [Wilson 95 % interval]; suite averages are means of "
               "the per-task rates.", "",
               "Tracking of the paired target recording (`evaluate.tracking`), median over rollouts: the tool "
