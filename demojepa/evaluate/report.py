@@ -43,7 +43,7 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
     per_method = {m: {"progress": _mean([_progress(r) for r in rs if _follows_goals(r)]),
                       "distance_mean": _mean([r.get("distance_mean") for r in rs]),
                       "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")]),
-                      # F_wm's next-frame error over copy-last's on the states the loop visited (`demojepa.imitate.onpolicy`)
+                      # F_wm's next-frame error / copy-last's on the visited states (demojepa.imitate.onpolicy)
                       "onpolicy_copy_last_ratio": _mean([r.get("onpolicy_copy_last_ratio") for r in rs])}
                   for m in methods if (rs := [r for r in records if r["method"] == m])}
     if "oracle" in methods and "random" in methods:
