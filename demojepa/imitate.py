@@ -318,12 +318,19 @@ class Rollout:
 def onpolicy(log: list[StepLog]) -> dict:
     """A rollout's on-policy world-model figures (`StepLog`; None without a world-model actor):
     `onpolicy_copy_last_ratio`, mean model error over mean copy error on the states the loop visited
-    with the actions it chose (`eval world-model`'s held-out copy-last ratio, off the recordings), and
-    `predicted_mean`, the mean goal distance F_wm promised, beside `distance_mean`, the one realised."""
+    with the actions it chose (`eval world-model`'s held-out copy-last ratio, off the recordings);
+    `predicted_mean`, the mean goal distance F_wm promised, beside `distance_mean`, the one realised;
+    and on the steps planned toward the goal of the step before (it did not advance), the goal
+    distance gained per step as F_wm promised it (`progress_promised`, d before - `predicted`) and as
+    the arm realised it (`progress_realised`, d before - `distance`), over `progress_steps` steps."""
     m = [s for s in log if s.model_error is not None]
     copy = sum(s.copy_error for s in m)
+    held = [(a, b) for a, b in zip(log, log[1:]) if not a.advanced and a.distance is not None
+            and b.predicted is not None]
     return {"onpolicy_copy_last_ratio": sum(s.model_error for s in m) / copy if m and copy > 0 else None,
-            "predicted_mean": _mean([s.predicted for s in m if s.predicted is not None])}
+            "predicted_mean": _mean([s.predicted for s in m if s.predicted is not None]),
+            "progress_promised": _mean([a.distance - b.predicted for a, b in held]),
+            "progress_realised": _mean([a.distance - b.distance for a, b in held]), "progress_steps": len(held)}
 
 
 def _mean(xs: list[float]) -> float | None:

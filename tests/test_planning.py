@@ -187,6 +187,9 @@ def test_the_loop_measures_its_world_model_on_the_states_it_visits():
     slow = _loop(1 / 3, ImitateConfig(epsilon=0.005, max_steps=40)).summary()
     assert slow["onpolicy_copy_last_ratio"] == pytest.approx(2.0, rel=1e-3)
     assert slow["predicted_mean"] < slow["distance_mean"]
+    # toward a goal it has not reached, the arm gains a third of the distance the model promised
+    assert slow["progress_steps"] > 5
+    assert slow["progress_realised"] == pytest.approx(slow["progress_promised"] / 3, rel=0.1)
 
 
 def test_a_crashing_arm_is_a_failed_rollout_with_its_reason():
@@ -325,6 +328,7 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     assert all(r["onpolicy_copy_last_ratio"] > 0 for r in planned)
     assert [r["onpolicy_copy_last_ratio"] for r in recs if r["method"] == "random"] == [None]
     assert summary["per_method"]["oracle"]["onpolicy_copy_last_ratio"] > 0
+    assert "progress_realised_over_promised" in summary["per_method"]["oracle"]
     assert "world model on the visited states" in (tmp_path / "ev" / "results.md").read_text()
     row = summary["per_task"]["push_button"]
     assert set(row) >= {"suite", "demojepa", "oracle", "random"} and row["suite"] == "grounding"

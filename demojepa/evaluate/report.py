@@ -44,7 +44,8 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
                       "distance_mean": _mean([r.get("distance_mean") for r in rs]),
                       "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")]),
                       # F_wm's next-frame error / copy-last's on the visited states (demojepa.imitate.onpolicy)
-                      "onpolicy_copy_last_ratio": _mean([r.get("onpolicy_copy_last_ratio") for r in rs])}
+                      "onpolicy_copy_last_ratio": _mean([r.get("onpolicy_copy_last_ratio") for r in rs]),
+                      "progress_realised_over_promised": _realised_over_promised(rs)}
                   for m in methods if (rs := [r for r in records if r["method"] == m])}
     if "oracle" in methods and "random" in methods:
         sanity["oracle_minus_random_per_task"] = {
@@ -56,6 +57,14 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
     return {"per_task": per_task, "suites": suites, "per_method": per_method, "sanity": sanity,
             "reasons": {m: dict(v) for m, v in reasons.items()}, "rollouts": len(records),
             "videos": sorted(r["video"] for r in records if r.get("video"))}
+
+
+def _realised_over_promised(rs: list[dict]) -> float | None:
+    """The goal distance the arm gained per step over what F_wm promised for the same actions, pooled over
+    the rollouts' steps toward an unchanged goal (`progress_*` of `demojepa.imitate.onpolicy`)."""
+    rs = [r for r in rs if r.get("progress_steps")]
+    promised = sum(r["progress_promised"] * r["progress_steps"] for r in rs)
+    return sum(r["progress_realised"] * r["progress_steps"] for r in rs) / promised if rs and promised > 0 else None
 
 
 def _follows_goals(r: dict) -> bool:
@@ -147,6 +156,10 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
         lines.append("| | world model on the visited states, next-frame error / copy-last's | " + " | ".join(
             f"{per[m]['onpolicy_copy_last_ratio']:.2f}" if per.get(m, {}).get("onpolicy_copy_last_ratio") is not None
             else "-" for m in methods) + " |")
+    if any(per.get(m, {}).get("progress_realised_over_promised") is not None for m in methods):
+        lines.append("| | goal distance gained per step, realised / F_wm's promise | " + " | ".join(
+            f"{per[m]['progress_realised_over_promised']:.2f}"
+            if per.get(m, {}).get("progress_realised_over_promised") is not None else "-" for m in methods) + " |")
     lines += ["", "Success rate (successes / rollouts) [Wilson 95 % interval]; suite averages are means of "
               "the per-task rates.", "",
               "Tracking of the paired target recording (`evaluate.tracking`), median over rollouts: the tool "
