@@ -5,7 +5,7 @@
 #   bash scripts/closed_loop.sh [OUT]            tiny preset, 2-core CPU (default OUT: runs/cl)
 #   bash scripts/closed_loop.sh OUT --base       the GPU twin: the `base` preset, same steps
 #   STOP_AFTER=stage0 bash scripts/closed_loop.sh   stop after a step (data, stage0, oracle, stage2)
-#   S0_STEPS=3000 bash scripts/closed_loop.sh OUT   stage 0's length (default 6000; a new OUT per value)
+#   S0_STEPS=3000 bash scripts/closed_loop.sh OUT   stage 0's length (default 6000; --base: its preset's epochs)
 #   STEPS_FACTOR=2 bash scripts/closed_loop.sh OUT  the rollouts' step limit in demo lengths (default 3)
 #   S0_TRIES=1 bash scripts/closed_loop.sh OUT      stage-0 seeds to try while one stays at copy-last (default 3)
 #   DATA_CONFIG=configs/data/workspace_twin.yaml bash scripts/closed_loop.sh runs/tw   the twin-view camera
@@ -26,7 +26,11 @@
 source "$(dirname "$0")/recipe_env.sh" "$@"
 DEMOS="${DEMOS:-40}"
 PLAY="${PLAY:-25}"
+S0_GIVEN="${S0_STEPS:-}"
 S0_STEPS="${S0_STEPS:-6000}"   # stage-0 steps: 6000 took the oracle from 0.38 to 0.50 over 3000; 12000 steered no better (README)
+# its length in steps (the base preset counts epochs: a step count is set in steps, and only when given)
+S0_LEN=(--set stage0.optim.unit=steps --set stage0.optim.total="$S0_STEPS")
+[ "$PRESET" = base ] && [ -z "$S0_GIVEN" ] && S0_LEN=()
 DATA_CONFIG="${DATA_CONFIG:-configs/data/workspace.yaml}"   # the camera (and arm): a new OUT per value
 VIEWS="${VIEWS:-1}"            # views stacked in a frame, each encoded alone (encoder.views; later stages read it off the encoder)
 STOP="${STOP_AFTER:-}"
@@ -59,7 +63,7 @@ PY
 read -r ESCAPE_STEP ESCAPE_RATIO LEARNT_RATIO < <(.venv/bin/python -c \
     "from demojepa.train.stage0 import ESCAPE_STEP, ESCAPE_RATIO, LEARNT_RATIO; print(ESCAPE_STEP, ESCAPE_RATIO, LEARNT_RATIO)")
 S0=(train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0" "${C[@]}" "${SPLIT[@]}"
-    --set stage0.optim.total="$S0_STEPS" --set run.ckpt_every=500)
+    "${S0_LEN[@]}" --set run.ckpt_every=500)
 seed=0
 while [ -d "$R/s0_stuck_seed$seed" ]; do seed=$((seed + 1)); done
 while :; do
