@@ -9,7 +9,9 @@ run, the same CEM with the N sequences rolled out one at a time (`PerSamplePlann
 speed-up of batching; and the same CEM (N = `--loop-samples`, each H) with the attention's 3-D RoPE
 done the previous way (`rope3d_slices`: per axis, pairs swapped by stack / flatten, then cos / sin
 multiplies) against today's one complex multiply (`demojepa.layers.rope3d`), and under bfloat16
-autocast, each as a ratio measured in the same run. Also the encoder cost per observed frame, and both models' parameter
+autocast, each as a ratio measured in the same run; and the cost of the closed loop's on-policy prediction
+(`CEMPlanner.predict`, one sequence per executed action) as a share of the plan's. Also the encoder cost per
+observed frame, and both models' parameter
 counts, to set beside V-JEPA 2-AC's ~16 s per action (ViT-g encoder ~1 B + 300 M predictor, GPU).
 Prints one JSON object. Models are freshly initialised unless --checkpoint is given (latency does
 not depend on the weights).
@@ -126,6 +128,10 @@ def main() -> None:
                     bf16_s = median_time(lambda: planner.plan(z_t, s_t, goal, gen), args.repeats)
                 row["ms_per_action_bf16_autocast"] = 1e3 * bf16_s
                 row["bf16_autocast_speedup"] = row["ms_per_action"] / (1e3 * bf16_s)
+                # the closed loop's on-policy figures: one one-sequence prediction per executed action
+                a = torch.zeros(7)
+                row["ms_onpolicy_predict"] = 1e3 * median_time(lambda: planner.predict(z_t, s_t, a), args.repeats)
+                row["onpolicy_predict_share"] = row["ms_onpolicy_predict"] / row["ms_per_action"]
             rows.append(row)
     out["plans"] = rows
     out["vjepa2_ac_reference"] = {"s_per_action": 16, "hardware": "one GPU", "note": "V-JEPA 2-AC: ViT-g encoder "

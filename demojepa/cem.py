@@ -74,7 +74,8 @@ class PlanResult:
 
 class CEMPlanner:
     """CEM on a world model exposing `rollout(z_t, s_t, actions (B, H, 7)) -> (B, H, N, D)`.
-    `energies` is the one place that calls the world model (a subclass may change how).
+    `final_latents` is the one place that calls the world model, `energies` the one place that scores
+    candidates (a subclass may change how).
 
     `plan` is deterministic given `generator`. With `warm_start`, the next call starts its mean from
     this call's plan shifted by one step (receding horizon); `reset()` forgets it."""
@@ -147,8 +148,7 @@ class CEMPlanner:
         """Energy of each action sequence (B, H, 7) -> (B,): one batched rollout, final frame only
         (plus the proprioceptive term when `state_weight` > 0)."""
         actions = actions.to(self.device)
-        z_pred = self.world_model.rollout(z_t, s_t, actions)[:, -1]
-        e = energy(z_pred, goal, self.cfg.distance, self.cfg.view_weights)
+        e = energy(self.final_latents(z_t, s_t, actions), goal, self.cfg.distance, self.cfg.view_weights)
         if self.cfg.state_weight > 0:
             s_t = torch.as_tensor(s_t, dtype=torch.float32, device=self.device).reshape(1, 7)
             s_final = integrate_states(s_t.expand(len(actions), 7), actions)[:, -1]
@@ -156,13 +156,17 @@ class CEMPlanner:
                 s_final, self.world_model.probe_state(goal.to(self.device)))
         return e.float().cpu()
 
+    def final_latents(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """F_wm's latents (B, N, D) of the frame after each whole action sequence (B, H, 7): one batched rollout."""
+        return self.world_model.rollout(z_t, s_t, actions)[:, -1]
+
     @torch.inference_mode()
     def predict(self, z_t: torch.Tensor, s_t: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """F_wm's latents (N, D) of the next frame after one world-model action (7,) from (z_t, s_t): the
         closed loop compares them with the frame the arm then shows (on-policy model error)."""
         s_t = torch.as_tensor(s_t, dtype=torch.float32).to(self.device)
         a = torch.as_tensor(action, dtype=torch.float32).reshape(1, 1, 7).to(self.device)
-        return self.world_model.rollout(z_t.to(self.device), s_t, a)[0, -1].float().cpu()
+        return self.final_latents(z_t.to(self.device), s_t, a)[0].float().cpu()
 
     @torch.inference_mode()
     def plan(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,

@@ -325,9 +325,8 @@ def onpolicy(log: list[StepLog]) -> dict:
     the arm realised it (`progress_realised`, d before - `distance`), over `progress_steps` steps."""
     m = [s for s in log if s.model_error is not None]
     copy = sum(s.copy_error for s in m)
-    held = [(a, b) for a, b in zip(log, log[1:]) if not a.advanced and a.distance is not None
-            and b.predicted is not None]
-    return {"onpolicy_copy_last_ratio": sum(s.model_error for s in m) / copy if m and copy > 0 else None,
+    held = [(a, b) for a, b in zip(log, log[1:]) if not a.advanced and b.predicted is not None]
+    return {"onpolicy_copy_last_ratio": sum(s.model_error for s in m) / copy if copy > 0 else None,
             "predicted_mean": _mean([s.predicted for s in m if s.predicted is not None]),
             "progress_promised": _mean([a.distance - b.predicted for a, b in held]),
             "progress_realised": _mean([a.distance - b.distance for a, b in held]), "progress_steps": len(held)}

@@ -99,12 +99,8 @@ class TargetArm:
         c, q = self.command
         lead = c[:3] - s[:3]
         n = float(np.linalg.norm(lead))
-        if self.cfg.command == "measured_lead":
-            c = s.copy()
-            c[:3] = s[:3] + lead * min(1.0, self.cfg.max_lead / max(n, 1e-12))
-            return c, self.sim.arm_q()
-        if n <= self.cfg.max_lead:
+        if self.cfg.command == "commanded" and n <= self.cfg.max_lead:
             return c, q
-        c = c.copy()
-        c[:3] = s[:3] + lead * (self.cfg.max_lead / n)
+        c = (s if self.cfg.command == "measured_lead" else c).copy()
+        c[:3] = s[:3] + lead * min(1.0, self.cfg.max_lead / max(n, 1e-12))
         return c, self.sim.arm_q()

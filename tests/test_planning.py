@@ -328,7 +328,15 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     assert all(r["onpolicy_copy_last_ratio"] > 0 for r in planned)
     assert [r["onpolicy_copy_last_ratio"] for r in recs if r["method"] == "random"] == [None]
     assert summary["per_method"]["oracle"]["onpolicy_copy_last_ratio"] > 0
-    assert "progress_realised_over_promised" in summary["per_method"]["oracle"]
+    # pooled over the rollouts' steps toward an unchanged goal, as the logs give it
+    held = [(a, b) for r in recs if r["method"] == "oracle" for a, b in zip(r["log"], r["log"][1:])
+            if not a["advanced"]]
+    promised = sum(a["distance"] - b["predicted"] for a, b in held)
+    pooled = summary["per_method"]["oracle"]["progress_realised_over_promised"]
+    if promised > 0:
+        assert pooled == pytest.approx(sum(a["distance"] - b["distance"] for a, b in held) / promised)
+    else:
+        assert pooled is None
     assert "world model on the visited states" in (tmp_path / "ev" / "results.md").read_text()
     row = summary["per_task"]["push_button"]
     assert set(row) >= {"suite", "demojepa", "oracle", "random"} and row["suite"] == "grounding"

@@ -64,7 +64,7 @@ def _realised_over_promised(rs: list[dict]) -> float | None:
     the rollouts' steps toward an unchanged goal (`progress_*` of `demojepa.imitate.onpolicy`)."""
     rs = [r for r in rs if r.get("progress_steps")]
     promised = sum(r["progress_promised"] * r["progress_steps"] for r in rs)
-    return sum(r["progress_realised"] * r["progress_steps"] for r in rs) / promised if rs and promised > 0 else None
+    return sum(r["progress_realised"] * r["progress_steps"] for r in rs) / promised if promised > 0 else None
 
 
 def _follows_goals(r: dict) -> bool:
@@ -149,17 +149,14 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
         lines.append("| **all** | *average* | " + " | ".join(f"**{avg[m]:.2f}**" if m in avg else "-"
                                                                for m in methods) + " |")
     per = summary.get("per_method", {})
-    lines.append("| | seconds per planned action | " + " | ".join(
-        f"{per[m]['seconds_per_step']:.2f}" if per.get(m, {}).get("seconds_per_step") is not None else "-"
-        for m in methods) + " |")
-    if any(per.get(m, {}).get("onpolicy_copy_last_ratio") is not None for m in methods):
-        lines.append("| | world model on the visited states, next-frame error / copy-last's | " + " | ".join(
-            f"{per[m]['onpolicy_copy_last_ratio']:.2f}" if per.get(m, {}).get("onpolicy_copy_last_ratio") is not None
-            else "-" for m in methods) + " |")
-    if any(per.get(m, {}).get("progress_realised_over_promised") is not None for m in methods):
-        lines.append("| | goal distance gained per step, realised / F_wm's promise | " + " | ".join(
-            f"{per[m]['progress_realised_over_promised']:.2f}"
-            if per.get(m, {}).get("progress_realised_over_promised") is not None else "-" for m in methods) + " |")
+    for label, key, always in (("seconds per planned action", "seconds_per_step", True),
+                               ("world model on the visited states, next-frame error / copy-last's",
+                                "onpolicy_copy_last_ratio", False),
+                               ("goal distance gained per step, realised / F_wm's promise",
+                                "progress_realised_over_promised", False)):
+        cells = [per.get(m, {}).get(key) for m in methods]
+        if always or any(c is not None for c in cells):
+            lines.append(f"| | {label} | " + " | ".join("-" if c is None else f"{c:.2f}" for c in cells) + " |")
     lines += ["", "Success rate (successes / rollouts) [Wilson 95 % interval]; suite averages are means of "
               "the per-task rates.", "",
               "Tracking of the paired target recording (`evaluate.tracking`), median over rollouts: the tool "
