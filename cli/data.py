@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from cli.common import (check_ray, check_writable, data_camera, emit_json, err, fail, out, parse_sets,
+from cli.common import (check_ray, check_writable, data_camera, emit_json, err, fail, model_config, out, parse_sets,
                         progress_bars, square_camera, training_progress)
 
 data_app = typer.Typer(help="Make, inspect, render and view datasets (Zarr episode stores).", no_args_is_help=True)
@@ -107,7 +107,9 @@ def data_inspect(
             if k in summary:
                 table.add_row(k, str(summary[k]))
         for t, v in summary["tasks"].items():
-            kinds = f" ({v['demo']} demo / {v['play']} play, {v['play_lifted']} lifting an object)" if v.get("play") else ""
+            onpolicy = f" / {v['onpolicy']} onpolicy" if v.get("onpolicy") else ""
+            kinds = (f" ({v['demo']} demo / {v['play']} play{onpolicy}, {v['play_lifted']} play lifting an object)"
+                     if v.get("play") or onpolicy else "")
             table.add_row(f"task {t}", f"{v['episodes']} episodes{kinds}, success {v['success']:.0%}")
         out.print(table)
         for p in problems:
@@ -172,6 +174,55 @@ def data_retarget(
     out.print(table)
     err.print(f"{sum(summary.paired.values())} pairs written to {pairs_path} ({summary.existing} already there) "
               f"in {summary.wall_s:.1f} s")
+
+
+@data_app.command("onpolicy")
+def data_onpolicy(
+    world_model: Path = typer.Option(..., "--world-model", help="A stage-0 (or stage-2) run whose planner acts."),
+    store: Path = typer.Option(..., "--store", help="The store it trained on: the episodes go there (kind onpolicy)."),
+    episodes: int = typer.Option(10, "--episodes", "-n", min=1, help="Training episodes per task to follow (one rollout each)."),
+    task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (default: every task it trained on)."),
+    kind: list[str] = typer.Option(["demo", "play"], "--kind", help="Kinds of training episode to follow: demo, play."),
+    workers: int = typer.Option(1, "--workers", "-w", min=1, max=256, help="Rollouts in parallel (processes, one thread each)."),
+    config: str = typer.Option("tiny", help="Preset or YAML whose `plan` (CEM), `imitate` and `stage1.n` (Delta) apply."),
+    overrides: list[str] = typer.Option([], "--set", help="Override a field: --set imitate.max_steps_factor=1.5."),
+    seed: int = typer.Option(0, help="Which episodes are followed, and the planner's seed."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+):
+    """Record the world model's own closed-loop episodes: its CEM planner follows the frames of episodes it
+    trained on (play episodes, and demos of the tasks whose demos it trained on), in their scenes, and each
+    rollout is appended to the store as an episode of kind `onpolicy`, which stage 0 then trains on (the
+    states its planner visits). Resumable: rerun to continue."""
+    from demojepa.checkpoint import CheckpointError
+    from demojepa.data import DataError
+    from demojepa.onpolicy import collect_onpolicy
+    from pipelines.store import StoreError
+
+    cfg = model_config(config, overrides)
+    for flag, path in (("--world-model", world_model), ("--store", store)):
+        if not path.exists():
+            fail(f"{flag} {path} does not exist")
+    try:
+        with progress_bars("on-policy episodes") as bar:
+            job = bar.add_task("rollouts", total=None)
+
+            def progress(ev):
+                bar.update(job, completed=ev["done"], total=ev["total"],
+                           description=f"{ev['recorded']} recorded, last: {ev['task']} {ev['reason']}")
+
+            summary = collect_onpolicy(str(world_model), str(store), cfg, per_task=episodes, tasks=list(task) or None,
+                                       kinds=tuple(kind), workers=workers, seed=seed, progress=progress)
+    except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
+        fail(str(e))
+    if as_json:
+        return emit_json(summary)
+    table = Table("task", "recorded", "before", "frames", "task solved", "walked", "realised / promised", "s / step")
+    for t, v in summary["tasks"].items():
+        rop = v.get("realised_over_promised")
+        table.add_row(t, str(v.get("recorded", 0)), str(v.get("existing", 0)), str(v.get("frames", 0)),
+                      str(v.get("task_success", 0)), f"{v['progress_mean']:.2f}" if "progress_mean" in v else "-",
+                      "-" if rop is None else f"{rop:.2f}", f"{v['seconds_per_step']:.2f}" if "seconds_per_step" in v else "-")
+    out.print(table)
 
 
 @data_app.command("video")

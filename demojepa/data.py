@@ -42,17 +42,18 @@ def split_episodes(store: EpisodeStore, val_fraction: float, seed: int,
                    train_tasks: tuple[str, ...] | None = None) -> Split:
     """Hold out round(val_fraction * n) demo episodes of each task (at least one when the task has >= 2
     demos and val_fraction > 0); the rest train. Deterministic in `seed`, and the same whatever play
-    episodes the store holds: play episodes (task-agnostic, `kind` = play) always train and are never
-    held out. With `train_tasks` (stage 0: the stage-II tasks; empty or None = every task) the demos of
+    episodes the store holds: play and on-policy episodes (`kind` play / onpolicy: not task demos,
+    `pipelines.episode.KINDS`) always train and are never held out. With `train_tasks` (stage 0: the stage-II tasks; empty or None = every task) the demos of
     other tasks do not train, so those tasks have no task-specific action supervision; their
     held-out demos are still held out (the evaluation's scenes)."""
     meta = store.meta_table()
     tasks = meta.get("task", np.array(["?"] * store.n_episodes))
     kinds = store.kinds()
     rng = np.random.default_rng(seed)
-    train, val = np.flatnonzero(kinds == "play").tolist(), []
-    for task in sorted(set(tasks[kinds != "play"].tolist())):
-        eps = np.flatnonzero((tasks == task) & (kinds != "play"))
+    demo = kinds == "demo"
+    train, val = np.flatnonzero(~demo).tolist(), []
+    for task in sorted(set(tasks[demo].tolist())):
+        eps = np.flatnonzero((tasks == task) & demo)
         eps = eps[rng.permutation(len(eps))]
         k = int(round(val_fraction * len(eps)))
         if val_fraction > 0 and len(eps) >= 2:

@@ -38,13 +38,14 @@ class TargetArm:
         from pipelines.sim import CONTROL_HZ
 
         self.cfg = cfg
-        self.task, self.sim, _, self.renderer = stage_scene(robot, task, variation, seed, camera, camera_jitter,
-                                                            cache=cache)
+        self.task, self.sim, self.camera, self.renderer = stage_scene(robot, task, variation, seed, camera,
+                                                                      camera_jitter, cache=cache)
         self.ticks = CONTROL_HZ // fps
         self.tracker = IKTracker(self.sim.scene)
         self.gripper = 0.0  # latched command, closing fraction
         self.sim.command(self.sim.arm_q(), self.gripper)
         self.command: np.ndarray | None = None   # (tool pose c_k (7,), joint command (dof,)), "commanded" only
+        self.on_control = None   # called with the Sim after every control period (a `pipelines.episode.Recorder`)
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """(rgb (H, W, 3) uint8, state (7,)) of the current moment."""
@@ -83,6 +84,8 @@ class TargetArm:
             sim.command(q_prev, self.gripper)
             sim.step_ramp(q_prev, q)
             q_prev = q
+            if self.on_control is not None:
+                self.on_control(sim)
             if not np.isfinite(sim.data.qpos).all():
                 raise RuntimeError("the simulation diverged")
         if self.cfg.command != "measured":

@@ -60,7 +60,11 @@ def scene_rng(task: str, variation: int, seed: int, stream: Stream) -> np.random
     return np.random.default_rng([seed, variation, zlib.crc32(task.encode()), int(stream)])
 
 
-KINDS = ("demo", "play")  # per-episode `kind` of a store; a store without the field holds demos only
+KINDS = ("demo", "play", "onpolicy")
+"""Per-episode `kind` of a store (a store without the field holds demos only): a task demonstration, a
+task-agnostic play episode (`pipelines.play`), or a closed-loop episode of a world model's own planner
+(`demojepa.onpolicy`, `djepa data onpolicy`). Only demos are task supervision: the other kinds always
+train and are never held out (`demojepa.data.split_episodes`), and only demos are paired."""
 
 
 @dataclass(frozen=True)

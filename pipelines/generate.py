@@ -275,7 +275,7 @@ def generate(
                 st = (t, kind) = (r.spec.task, r.spec.kind)
                 pending[st] -= 1
                 if r.success and written[st] < need[st]:
-                    store.append_episode(r.data, _episode_meta(r, with_kind=not legacy))
+                    store.append_episode(r.data, episode_meta(r, with_kind=not legacy))
                     written[st] += 1
                     frames += r.frames
                     if kind == "play":
@@ -316,15 +316,16 @@ def generate(
     )
 
 
-def _episode_meta(r: EpisodeResult, with_kind: bool = True) -> dict:
-    """Per-episode meta; `with_kind=False` for stores written before episodes had a `kind`."""
+def episode_meta(r: EpisodeResult, with_kind: bool = True) -> dict:
+    """Per-episode meta of a recorded episode (also the world model's own, `demojepa.onpolicy`);
+    `with_kind=False` for stores written before episodes had a `kind`."""
     s = r.spec
     meta = {
         "task": s.task,
         "variation": s.variation,
         "seed": s.seed,
         "length": r.frames,
-        # demos are kept only when they solve the task; play reports the task's check at its end
+        # demos are kept only when they solve the task; play (and onpolicy) reports the task's check at its end
         "success": True if s.kind == "demo" else bool(r.task_success),
         "scene_id": scene_id(s.task, s.variation, s.seed),
         "duration_s": r.seconds_simulated,

@@ -45,7 +45,7 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
                       "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")]),
                       # F_wm's next-frame error / copy-last's on the visited states (demojepa.imitate.onpolicy)
                       "onpolicy_copy_last_ratio": _mean([r.get("onpolicy_copy_last_ratio") for r in rs]),
-                      "progress_realised_over_promised": _realised_over_promised(rs)}
+                      "progress_realised_over_promised": realised_over_promised(rs)}
                   for m in methods if (rs := [r for r in records if r["method"] == m])}
     if "oracle" in methods and "random" in methods:
         sanity["oracle_minus_random_per_task"] = {
@@ -59,7 +59,7 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
             "videos": sorted(r["video"] for r in records if r.get("video"))}
 
 
-def _realised_over_promised(rs: list[dict]) -> float | None:
+def realised_over_promised(rs: list[dict]) -> float | None:
     """The goal distance the arm gained per step over what F_wm promised for the same actions, pooled over
     the rollouts' steps toward an unchanged goal (`progress_*` of `demojepa.imitate.onpolicy`)."""
     rs = [r for r in rs if r.get("progress_steps")]

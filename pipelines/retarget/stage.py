@@ -1,8 +1,8 @@
 """The retargeting stage: every successful demo of a target store, replayed on a source arm.
 
-Only demos are paired: play episodes (meta `kind` "play", `pipelines.play`) are task-agnostic
-target-arm data for the world model and are skipped, counted in the summary's `skipped` with reason
-`play` (stores without a `kind` hold demos only).
+Only demos are paired: play and on-policy episodes (meta `kind` "play" / "onpolicy",
+`pipelines.episode.KINDS`) are target-arm data for the world model and are skipped, counted in the
+summary's `skipped` under their kind (stores without a `kind` hold demos only).
 
 Writes two stores (see `pipelines.pairs` for the second):
 
@@ -224,8 +224,8 @@ def retarget(cfg: RetargetConfig, target_path: str, out: str, pairs_path: str, *
         selected = [i for i in range(target.n_episodes) if tasks is None or str(tmeta["task"][i]) in tasks]
         skipped = defaultdict(Counter)
         for i in selected:
-            if kinds[i] == "play":
-                skipped[str(tmeta["task"][i])]["play"] += 1
+            if kinds[i] != "demo":
+                skipped[str(tmeta["task"][i])][str(kinds[i])] += 1
         summary.skipped = {t: dict(c) for t, c in skipped.items()}
         todo = [i for i in selected if kinds[i] == "demo" and bool(tmeta["success"][i]) and i not in done]
         jitter = float(tcfg.get("camera_jitter", 0.0))

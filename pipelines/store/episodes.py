@@ -288,7 +288,7 @@ class EpisodeStore:
         return out
 
     def kinds(self) -> np.ndarray:
-        """Per-episode kind, "demo" or "play" (`str` array of length `n_episodes`); see `episode_kinds`."""
+        """Per-episode kind, "demo", "play" or "onpolicy" (`str` array of length `n_episodes`); see `episode_kinds`."""
         return episode_kinds(self.meta_table(), self._n)
 
     def scene_ids(self) -> set[str]:
@@ -305,7 +305,7 @@ class EpisodeStore:
 
     def summary(self) -> dict:
         """robot, fps, resolution [H, W] (if rgb), episodes, frames, keys, tasks
-        {task: {"episodes": n, "success": fraction, "demo": n, "play": n, "play_lifted": n}}, path
+        {task: {"episodes": n, "success": fraction, "demo": n, "play": n, "play_lifted": n, "onpolicy": n}}, path
         (`play_lifted`: play episodes that lift an object, `LIFT_M`; 0 without `object_pose`)."""
         t = self.meta_table()
         tasks: dict[str, dict] = {}
@@ -317,7 +317,7 @@ class EpisodeStore:
                 m = t["task"] == name
                 tasks[name] = {"episodes": int(m.sum()), "success": float(succ[m].mean()),
                                "demo": int((m & (kinds == "demo")).sum()), "play": int((m & (kinds == "play")).sum()),
-                               "play_lifted": int((m & lifted).sum())}
+                               "play_lifted": int((m & lifted).sum()), "onpolicy": int((m & (kinds == "onpolicy")).sum())}
         out = {
             "path": self.path,
             "robot": self._attrs.get("robot"),
