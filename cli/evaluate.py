@@ -161,6 +161,8 @@ def eval_imitate_cmd(
     xskill: Optional[Path] = typer.Option(None, "--xskill", help="XSkill run (`djepa train xskill`) for `-m xskill`."),
     vpp: Optional[Path] = typer.Option(None, "--vpp", help="VPP run (`djepa train vpp`) for `-m vpp`."),
     task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (default: every task of the suite)."),
+    ensemble: list[Path] = typer.Option([], "--ensemble", help="More world-model runs over the same encoder (repeat): "
+                                        "CEM plans on the mean of their and --world-model's predictions."),
     videos: int = typer.Option(1, min=0, help="Scenes per task and method that get a video (source | target)."),
     config: str = typer.Option("tiny", help="Preset or YAML whose `plan` (CEM) and `imitate` sections apply."),
     overrides: list[str] = typer.Option([], "--set", help="Override a field: --set plan.samples=200."),
@@ -181,7 +183,7 @@ def eval_imitate_cmd(
     cfg = model_config(config, overrides)
     for flag, path in (("--world-model", world_model), ("--pairs", pairs), ("--predictor", predictor),
                        ("--meanpool", meanpool), ("--dp", dp), ("--demo-dp", demo_dp), ("--xskill", xskill),
-                       ("--vpp", vpp)):
+                       ("--vpp", vpp), *(("--ensemble", e) for e in ensemble)):
         if path is not None and not path.exists():
             fail(f"{flag} {path} does not exist")
     try:
@@ -197,7 +199,7 @@ def eval_imitate_cmd(
                                     meanpool=meanpool and str(meanpool),
                                     policies={"dp": dp, "demo_dp": demo_dp, "xskill": xskill, "vpp": vpp},
                                     tasks=list(task) or None, videos=videos,
-                                    seed=seed, progress=progress)
+                                    seed=seed, progress=progress, ensemble=[str(e) for e in ensemble])
     except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
         fail(str(e))
     if as_json:

@@ -114,7 +114,6 @@ def run_job(item: tuple[Context, Job]) -> dict:
     from demojepa.cem import CEMPlanner
     from demojepa.imitate import OracleGoals, demo_epsilon, imitate
     from demojepa.target_arm import TargetArm
-    from pipelines.camera import CameraSpec
     from pipelines.actions import actions_from_states
     from pipelines.episode import CONTROL_HZ, EpisodeResult, EpisodeSpec, Recorder, episode_arrays
     from pipelines.generate import episode_meta
@@ -131,10 +130,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
         z_e = models.encoder.latents(torch.from_numpy(store.frames("rgb", sl.start, sl.stop))[None])[0]
     attrs, delta = store.attrs, cfg.stage1.n
     fps = int(attrs["fps"])
-    arm = TargetArm(attrs["robot"], job.task, job.variation, job.seed, fps=fps,
-                    camera=CameraSpec.from_attrs(attrs["camera"]),
-                    camera_jitter=float(attrs.get("config", {}).get("camera_jitter", 0.0)),
-                    cfg=cfg.imitate, cache=st["scenes"])
+    arm = TargetArm.of_store(attrs, job.task, job.variation, job.seed, cfg.imitate, st["scenes"])
     recorder = Recorder(arm.sim, None, arm.task.objects, CONTROL_HZ // fps)   # frames: the ones the planner saw
     recorder.record()
     arm.on_control = recorder.on_control

@@ -182,13 +182,24 @@ class Models:
 
 
 def load_models(world_model: str | Path, predictor: str | Path | None = None, meanpool: str | Path | None = None,
-                device: torch.device | None = None, *, policies: dict[str, str | Path] | None = None) -> Models:
+                device: torch.device | None = None, *, policies: dict[str, str | Path] | None = None,
+                ensemble: tuple[str | Path, ...] = ()) -> Models:
     """The world model's run, the predictors' and the action policies' runs (`policies`: flag of
     `POLICY_METHODS` -> run); all must share one encoder (the goals, the policies' inputs and the
-    world model's latents live in one space)."""
+    world model's latents live in one space). With `ensemble` (more world-model runs) `world_model` is
+    their `MeanWorldModel` with the first run's (`wm_meta` stays the first run's: its split, its robot)."""
+    from demojepa.world_model import MeanWorldModel
+
     device = device or torch.device("cpu")
     encoder, wm, wm_meta = load_world_model(world_model, device)
-    models = Models(encoder, wm, wm_meta)
+    members = [wm]
+    for path in ensemble:
+        enc_m, wm_m, meta_m = load_world_model(path, device)
+        if not same_weights(encoder, enc_m) or meta_m.get("robot") != wm_meta.get("robot"):
+            raise CheckpointError(f"the ensemble's world model {path} was trained on another encoder or arm than "
+                                  f"{world_model}: an ensemble predicts in one latent space, for one arm")
+        members.append(wm_m)
+    models = Models(encoder, MeanWorldModel(members) if ensemble else wm, wm_meta)
     for name, path in (("predictor", predictor), ("meanpool", meanpool)):
         if path:
             enc_p, pred, meta = load_dreamer(path, device)

@@ -47,6 +47,14 @@ class TargetArm:
         self.command: np.ndarray | None = None   # (tool pose c_k (7,), joint command (dof,)), "commanded" only
         self.on_control = None   # called with the Sim after every control period (a `pipelines.episode.Recorder`)
 
+    @classmethod
+    def of_store(cls, attrs: dict, task: str, variation: int, seed: int, cfg: ImitateConfig, cache=None) -> "TargetArm":
+        """The arm of a store (its `attrs`: robot, fps, camera and its jitter) in scene `(task, variation, seed)`."""
+        from pipelines.camera import CameraSpec
+
+        return cls(attrs["robot"], task, variation, seed, fps=int(attrs["fps"]), camera=CameraSpec.from_attrs(attrs["camera"]),
+                   camera_jitter=float(attrs.get("config", {}).get("camera_jitter", 0.0)), cfg=cfg, cache=cache)
+
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """(rgb (H, W, 3) uint8, state (7,)) of the current moment."""
         state = self.state()

@@ -244,6 +244,29 @@ class WorldModel(nn.Module):
         return torch.stack(out, dim=1)
 
 
+class MeanWorldModel(nn.Module):
+    """An ensemble of world models over one encoder's latents, planned on as one: `rollout` is the mean of
+    the members' predictions, so an action that only one member is wrong about moves the prediction half
+    as far (the planner exploits a single model's errors: README, "the world model on the states the loop
+    visits"). The state probe is the first member's."""
+
+    def __init__(self, members: list[nn.Module]):
+        super().__init__()
+        if not members:
+            raise ValueError("an ensemble needs at least one world model")
+        self.members = nn.ModuleList(members)
+        self.state_probe = members[0].state_probe
+
+    def rollout(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m.rollout(z_t, s_t, actions) for m in self.members]).mean(0)
+
+    def probe_state(self, z: torch.Tensor) -> torch.Tensor:
+        return self.members[0].probe_state(z)
+
+    def state_distance(self, s: torch.Tensor, probed: torch.Tensor) -> torch.Tensor:
+        return self.members[0].state_distance(s, probed)
+
+
 def latent_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", beta: float = 0.05,
                 view_weights: tuple[float, ...] | None = None) -> torch.Tensor:
     """Mean L1 (V-JEPA 2-AC) or smooth L1: quadratic below `beta`, L1 above. Most patch latents do

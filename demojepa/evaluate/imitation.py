@@ -70,6 +70,7 @@ class Context:
     seed: int
     threads: int = 0                 # torch threads per worker (0: leave torch's default)
     policies: tuple[tuple[str, str], ...] = ()   # the action policies' runs: (flag of POLICY_METHODS, path)
+    ensemble: tuple[str, ...] = ()   # more world-model runs: CEM plans on the members' mean prediction
 
 
 # ---------------------------------------------------------------------- inputs
@@ -189,10 +190,11 @@ def _worker_state(ctx: Context) -> dict:
     from pipelines.workers import worker_cache
 
     cache = worker_cache("imitation", dict)
-    key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.policies, ctx.pairs)
+    key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.policies, ctx.pairs, ctx.ensemble)
     if cache.get("key") != key:
         cache.clear()
-        models = load_models(ctx.world_model, ctx.predictor, ctx.meanpool, policies=dict(ctx.policies))
+        models = load_models(ctx.world_model, ctx.predictor, ctx.meanpool, policies=dict(ctx.policies),
+                             ensemble=ctx.ensemble)
         cache.update(key=key, models=models, pairs=open_pairs(ctx.pairs), scenes=SceneCache())
     return cache
 
@@ -233,9 +235,7 @@ def run_job(item: tuple[Context, Job]) -> dict:
     follows = follows_goals(job.method)
     t_attrs = pairs.target.attrs
     camera = CameraSpec.from_attrs(t_attrs["camera"])
-    arm = TargetArm(t_attrs["robot"], job.task, job.variation, job.seed, fps=int(t_attrs["fps"]), camera=camera,
-                    camera_jitter=float(t_attrs.get("config", {}).get("camera_jitter", 0.0)),
-                    cfg=cfg.imitate, cache=st["scenes"])
+    arm = TargetArm.of_store(t_attrs, job.task, job.variation, job.seed, cfg.imitate, st["scenes"])
 
     def encode(rgb):
         with torch.inference_mode():
@@ -279,6 +279,7 @@ def _failed(item: tuple[Context, Job], reason: str) -> dict:
 def _identity(ctx: Context, delta: int) -> dict:
     return {"world_model": ctx.world_model, "predictor": ctx.predictor, "meanpool": ctx.meanpool,
             **dict(ctx.policies),   # absent: older runs match
+            **({"ensemble": list(ctx.ensemble)} if ctx.ensemble else {}),
             "pairs": ctx.pairs, "plan": ctx.config["plan"], "imitate": ctx.config["imitate"],
             "delta": delta, "seed": ctx.seed}
 
@@ -300,8 +301,10 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
                    methods: list[str], suite: str = "all", episodes: int = 5, workers: int = 1,
                    predictor: str | None = None, meanpool: str | None = None,
                    policies: dict[str, str] | None = None, tasks: list[str] | None = None,
-                   videos: int = 1, seed: int = 0, progress: Callable[[dict], None] | None = None) -> dict:
-    """Run (or resume) the evaluation; returns the summary written to `out/results.json`."""
+                   videos: int = 1, seed: int = 0, progress: Callable[[dict], None] | None = None,
+                   ensemble: list[str] | None = None) -> dict:
+    """Run (or resume) the evaluation; returns the summary written to `out/results.json`. `ensemble`: more
+    world-model runs over the same encoder; CEM plans on the members' mean prediction (`MeanWorldModel`)."""
     from pipelines.locking import locked_directory
     from pipelines.workers import OrderedPool
 
@@ -316,7 +319,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
         raise ImitationError(f"episodes must be >= 1, got {episodes}")
     ctx = Context(str(world_model), predictor and str(predictor), meanpool and str(meanpool), str(pairs),
                   cfg.to_dict(), str(out), seed, threads=1 if workers > 1 else 0,
-                  policies=tuple(sorted(policies.items())))
+                  policies=tuple(sorted(policies.items())), ensemble=tuple(str(e) for e in ensemble or ()))
     # load (and check) the models here, once: mismatched stages fail before any rollout, and the
     # in-process pool of `workers = 1` reuses them
     st = _worker_state(ctx)
@@ -380,7 +383,8 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
         every = list({**done, **results}.values())
         reported = methods + [m for m in dict.fromkeys(r["method"] for r in every) if m not in methods]
         summary = summarise(every, reported, split)
-        summary.update({"world_model": str(world_model), "predictor": predictor, "meanpool": meanpool,
+        summary.update({"world_model": str(world_model), "ensemble": list(ctx.ensemble), "predictor": predictor,
+                        "meanpool": meanpool,
                         **{flag: policies.get(flag) for flag in POLICY_METHODS},
                         "pairs": str(pairs), "delta": delta,
                         # the scenes the report covers per task (also earlier invocations'), not this one's -n
