@@ -157,8 +157,10 @@ class CEMPlanner:
         return e.float().cpu()
 
     def final_latents(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """F_wm's latents (B, N, D) of the frame after each whole action sequence (B, H, 7): one batched rollout."""
-        return self.world_model.rollout(z_t, s_t, actions)[:, -1]
+        """F_wm's latents (B, N, D) of the frame after each whole action sequence (B, H, 7): one batched rollout
+        (under bfloat16 autocast with `plan.bf16`, returned in float32)."""
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+            return self.world_model.rollout(z_t, s_t, actions)[:, -1].float()
 
     @torch.inference_mode()
     def predict(self, z_t: torch.Tensor, s_t: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

@@ -3,9 +3,8 @@
 A config file is one `DemoJepaConfig`; every section is a strict model, so an unknown field or a
 value of the wrong type is an error that names the field (`encoder.depth: ...`). Presets:
 
-- `tiny`  — CPU, a few minutes; used by the tests and the quick start. `base` — one GPU.
-- `paper` — the paper's tables (crop 256, patch 16, tubelet 2, 8 context frames at 5 fps, predictor
-  depth 24 / width 1024 / 16 heads, frame-causal, AdamW 4.25e-4, 15 warm-up epochs, wd 0.04).
+- `tiny`  — CPU, a few minutes; used by the tests and the quick start. `base` — one GPU. `paper` — the paper's
+  tables (crop 256, patch 16, tubelet 2, 8 context frames at 5 fps, predictor depth 24 / width 1024 / 16 heads).
 
 `load_config("tiny")` reads a preset, `load_config("my.yaml")` a file; both take dotted overrides.
 """
@@ -236,6 +235,7 @@ class PlanConfig(_Strict):
     gripper: Literal["search", "branches", "absolute"] = "search"
     gripper_toggle: float = 0.5     # |dgripper| of the toggling branch (recorded closes: 0.5-0.8 in one frame)
     gripper_std: float = 1.0        # "absolute": initial std of the closing target
+    bf16: bool = False              # rollouts under bfloat16 autocast (CPU; pays where matmuls have bf16: README, CEM latency)
 
     @model_validator(mode="after")
     def _check(self):

@@ -378,3 +378,27 @@ def test_closed_loop_evaluation_end_to_end(paired_runs, stage1_run, tmp_path):
     assert res.exit_code != 0 and "unreachable" in res.output
     res = runner.invoke(app, [*args, "--set", "plan.view_weights=[1,0.25]", "-o", str(tmp_path / "v")])
     assert res.exit_code != 0 and "encodes 1 view" in res.output and not (tmp_path / "v").exists()
+
+
+def test_an_ensembles_evaluation_records_its_members_and_refuses_to_mix_with_another(paired_runs, tmp_path):
+    """`--ensemble`: the rollouts plan on the members' mean prediction (an ensemble of a run with itself
+    plans as the run alone, rollout for rollout), run.json names the members, and the same directory
+    refuses an evaluation without them."""
+    from demojepa.evaluate.imitation import eval_imitation
+
+    d, cfg = paired_runs
+    c = cfg.to_dict()
+    c = type(cfg).from_dict({**c, "plan": {**c["plan"], "samples": 8, "elites": 2, "iterations": 1},
+                             "imitate": {**c["imitate"], "max_steps": 31, "epsilon": 0.06}})
+    logs = {}
+    for name, ens in (("alone", None), ("pair", [str(d / "s0")])):
+        summary = eval_imitation(str(d / "s0"), str(d / "pairs.zarr"), tmp_path / name, c, methods=["oracle"],
+                                 tasks=["push_button"], episodes=1, videos=0, ensemble=ens)
+        logs[name] = [json.loads(x)["log"] for x in (tmp_path / name / "rollouts.jsonl").read_text().splitlines()]
+        assert summary["ensemble"] == (ens or [])
+    np.testing.assert_allclose(*[np.array([s["action"] for log in logs[k] for s in log]) for k in ("pair", "alone")],
+                               atol=1e-5)
+    assert json.loads((tmp_path / "pair" / "run.json").read_text())["ensemble"] == [str(d / "s0")]
+    with pytest.raises(ImitationError, match="ensemble"):
+        eval_imitation(str(d / "s0"), str(d / "pairs.zarr"), tmp_path / "pair", c, methods=["oracle"],
+                       tasks=["push_button"], episodes=1, videos=0)

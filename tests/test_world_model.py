@@ -235,3 +235,46 @@ def test_rope3d_rotates_each_axis_pair_by_its_position():
     p, shift = torch.tensor([[1, 2, 3]]), torch.tensor([[4, -1, 2]])
     dot = (rope3d(q, p) * rope3d(k, p + shift)).sum()
     torch.testing.assert_close(dot, (rope3d(q, p + 5) * rope3d(k, p + 5 + shift)).sum(), atol=1e-4, rtol=1e-4)
+
+
+def test_an_ensemble_plans_on_its_members_mean_prediction(cfg):
+    """`MeanWorldModel.rollout` is the mean of its members' rollouts (one member: that member), and CEM
+    runs on it as on one world model."""
+    from demojepa.cem import CEMPlanner
+    from demojepa.config import PlanConfig
+    from demojepa.world_model import MeanWorldModel
+
+    torch.manual_seed(0)
+    a, b = (WorldModel(cfg.world_model, cfg.encoder).eval() for _ in range(2))
+    for p in [*a.parameters(), *b.parameters()]:
+        torch.nn.init.normal_(p, std=0.05)
+    N = cfg.encoder.grid ** 2
+    z0, s0, acts = torch.randn(N, 48), torch.tensor([0.5, 0.0, 1.0, 3.1, 0.1, -0.2, 0.0]), 0.02 * torch.randn(4, 2, 7)
+    with torch.no_grad():
+        ra, rb, mean = a.rollout(z0, s0, acts), b.rollout(z0, s0, acts), MeanWorldModel([a, b]).rollout(z0, s0, acts)
+        assert not torch.allclose(ra, rb, atol=1e-3)
+        assert torch.allclose(mean, (ra + rb) / 2, atol=1e-6)
+        assert torch.allclose(MeanWorldModel([a]).rollout(z0, s0, acts), ra, atol=1e-6)
+    plan = CEMPlanner(PlanConfig(samples=8, elites=2, iterations=2), MeanWorldModel([a, b])).plan(z0, s0, torch.randn(N, 48))
+    assert plan.actions.shape == (2, 7) and len(plan.energies) == 2
+
+
+def test_plan_bf16_rolls_out_under_autocast_close_to_float32(cfg):
+    """`plan.bf16`: the planner's rollouts under bfloat16 autocast, returned in float32, within bf16's
+    precision of the float32 ones (the energies CEM ranks)."""
+    from demojepa.cem import CEMPlanner
+    from demojepa.config import PlanConfig
+
+    torch.manual_seed(0)
+    wm = WorldModel(cfg.world_model, cfg.encoder).eval()
+    for p in wm.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    N = cfg.encoder.grid ** 2
+    z0, s0, acts, goal = torch.randn(N, 48), torch.zeros(7), 0.02 * torch.randn(16, 2, 7), torch.randn(N, 48)
+    fp32, bf16 = (CEMPlanner(PlanConfig(bf16=flag), wm) for flag in (False, True))
+    with torch.no_grad():
+        exact, fast = fp32.final_latents(z0, s0, acts), bf16.final_latents(z0, s0, acts)
+    assert fast.dtype == torch.float32 and not torch.equal(fast, exact)
+    assert (fast - exact).abs().mean() < 0.02 * exact.abs().mean()
+    e32, e16 = fp32.energies(z0, s0, goal, acts), bf16.energies(z0, s0, goal, acts)
+    assert torch.allclose(e16, e32, rtol=0.02)
