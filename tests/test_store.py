@@ -404,8 +404,8 @@ def test_summary(path):
     assert s["episodes"] == 4 and s["frames"] == st.n_frames and s["path"] == str(path)
     assert s["keys"] == sorted(make_episode(0)[0])
     # episodes 0, 2 are lift (both succeed); 1, 3 push (3 fails); no `kind` meta: all are demos
-    assert s["tasks"] == {"lift": {"episodes": 2, "success": 1.0, "demo": 2, "play": 0, "play_lifted": 0},
-                          "push": {"episodes": 2, "success": 0.5, "demo": 2, "play": 0, "play_lifted": 0}}
+    assert s["tasks"] == {"lift": {"episodes": 2, "success": 1.0, "demo": 2, "play": 0, "play_lifted": 0, "onpolicy": 0},
+                          "push": {"episodes": 2, "success": 0.5, "demo": 2, "play": 0, "play_lifted": 0, "onpolicy": 0}}
     json.dumps(s)
 
 
