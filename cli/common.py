@@ -61,6 +61,16 @@ def job_bars(bar) -> Callable[[dict], None]:
     return on_event
 
 
+def done_progress(bar, label: str, describe: Callable[[dict], str]) -> Callable[[dict], None]:
+    """A callback for events {"done", "total", ...}: one bar of `label`, its text `describe(event)`."""
+    job = bar.add_task(label, total=None)
+
+    def on_event(ev):
+        bar.update(job, completed=ev["done"], total=ev["total"], description=describe(ev))
+
+    return on_event
+
+
 def fit_progress(bar, label: str):
     """A callback for the rows of a training run (`demojepa.train.loop.fit`)."""
     if rank() != 0:

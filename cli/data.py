@@ -9,8 +9,8 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from cli.common import (check_ray, check_writable, data_camera, emit_json, err, fail, model_config, out, parse_sets,
-                        progress_bars, square_camera, training_progress)
+from cli.common import (check_ray, check_writable, data_camera, done_progress, emit_json, err, fail, model_config, out,
+                        parse_sets, progress_bars, square_camera, training_progress)
 
 data_app = typer.Typer(help="Make, inspect, render and view datasets (Zarr episode stores).", no_args_is_help=True)
 
@@ -148,13 +148,8 @@ def data_retarget(
         fail(str(e))
     check_ray(ray)
     with progress_bars("retargeting") as bar:
-        job = bar.add_task("episodes", total=None)
-
-        def on_event(ev):
-            bar.update(job, completed=ev["done"], total=ev["total"],
-                       description=f"paired {ev['paired']}/{ev['done']}  last: {ev['task']} "
-                                   f"{'ok' if ev['success'] else ev['reason']}")
-
+        on_event = done_progress(bar, "episodes", lambda ev: f"paired {ev['paired']}/{ev['done']}  last: {ev['task']} "
+                                                             f"{'ok' if ev['success'] else ev['reason']}")
         try:
             summary = retarget(cfg, str(store), str(out_path), str(pairs_path), workers=workers, ray_address=ray,
                                overwrite=overwrite, progress=on_event)
@@ -204,12 +199,8 @@ def data_onpolicy(
             fail(f"{flag} {path} does not exist")
     try:
         with progress_bars("on-policy episodes") as bar:
-            job = bar.add_task("rollouts", total=None)
-
-            def progress(ev):
-                bar.update(job, completed=ev["done"], total=ev["total"],
-                           description=f"{ev['recorded']} recorded, last: {ev['task']} {ev['reason']}")
-
+            progress = done_progress(bar, "rollouts",
+                                     lambda ev: f"{ev['recorded']} recorded, last: {ev['task']} {ev['reason']}")
             summary = collect_onpolicy(str(world_model), str(store), cfg, per_task=episodes, tasks=list(task) or None,
                                        kinds=tuple(kind), workers=workers, seed=seed, progress=progress)
     except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:

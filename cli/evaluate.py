@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from cli.common import data_camera, emit_json, fail, model_config, out, progress_bars
+from cli.common import data_camera, done_progress, emit_json, fail, model_config, out, progress_bars
 
 eval_app = typer.Typer(help="Evaluate trained models: the world model and the Dreamer Predictor held out, "
                             "and closed-loop one-shot imitation in the simulator (`eval imitate`).",
@@ -188,12 +188,7 @@ def eval_imitate_cmd(
             fail(f"{flag} {path} does not exist")
     try:
         with progress_bars("eval imitate") as bar:
-            job = bar.add_task("rollouts", total=None)
-
-            def progress(ev):
-                bar.update(job, completed=ev["done"], total=ev["total"],
-                           description=f"{ev['success']}/{ev['done']} succeeded")
-
+            progress = done_progress(bar, "rollouts", lambda ev: f"{ev['success']}/{ev['done']} succeeded")
             result = eval_imitation(str(world_model), str(pairs), out_dir, cfg, methods=list(method), suite=suite,
                                     episodes=episodes, workers=workers, predictor=predictor and str(predictor),
                                     meanpool=meanpool and str(meanpool),

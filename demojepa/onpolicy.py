@@ -95,24 +95,18 @@ def _worker_state(ctx: Context) -> dict:
     from demojepa.runs import load_models
     from pipelines.episode import SceneCache
     from pipelines.store import EpisodeStore
-    from pipelines.workers import worker_cache
+    from pipelines.workers import keyed_worker_cache
 
-    cache = worker_cache("onpolicy", dict)
-    key = (ctx.world_model, ctx.store)
-    if cache.get("key") != key:
-        cache.clear()
-        cache.update(key=key, models=load_models(ctx.world_model), store=EpisodeStore.open(ctx.store),
-                     scenes=SceneCache())
-    return cache
+    return keyed_worker_cache("onpolicy", (ctx.world_model, ctx.store), lambda: dict(
+        models=load_models(ctx.world_model), store=EpisodeStore.open(ctx.store), scenes=SceneCache()))
 
 
 def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one recorded rollout; returns {"job", "rollout" (its summary), "data",
     "meta"} (`data` None when the rollout is too short to keep)."""
-    import torch
-
     from demojepa.cem import CEMPlanner
     from demojepa.imitate import OracleGoals, demo_epsilon, imitate
+    from demojepa.runs import start_worker
     from demojepa.target_arm import TargetArm
     from pipelines.actions import actions_from_states
     from pipelines.episode import CONTROL_HZ, EpisodeResult, EpisodeSpec, Recorder, episode_arrays
@@ -120,14 +114,11 @@ def run_job(item: tuple[Context, Job]) -> dict:
     from pipelines.play import MIN_FRAMES
 
     ctx, job = item
-    if ctx.threads:
-        torch.set_num_threads(ctx.threads)
+    cfg = start_worker(ctx.threads, ctx.config)
     st = _worker_state(ctx)
-    cfg = DemoJepaConfig.from_dict(ctx.config)
     models, store = st["models"], st["store"]
     sl = store.episode_slice(job.episode)
-    with torch.inference_mode():
-        z_e = models.encoder.latents(torch.from_numpy(store.frames("rgb", sl.start, sl.stop))[None])[0]
+    z_e = models.latents(store.frames("rgb", sl.start, sl.stop))
     attrs, delta = store.attrs, cfg.stage1.n
     fps = int(attrs["fps"])
     arm = TargetArm.of_store(attrs, job.task, job.variation, job.seed, cfg.imitate, st["scenes"])
@@ -135,13 +126,9 @@ def run_job(item: tuple[Context, Job]) -> dict:
     recorder.record()
     arm.on_control = recorder.on_control
 
-    def encode(rgb):
-        with torch.inference_mode():
-            return models.encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
-
     eps, _ = demo_epsilon(z_e, cfg.imitate, cfg.plan.distance, cfg.plan.view_weights)
     goals = OracleGoals(z_e, np.arange(len(z_e)), delta)     # E's own frame i + Delta
-    rollout = imitate(arm, encode, goals, CEMPlanner(cfg.plan, models.world_model), len(z_e), delta, cfg.imitate,
+    rollout = imitate(arm, models.encode, goals, CEMPlanner(cfg.plan, models.world_model), len(z_e), delta, cfg.imitate,
                       seed=ctx.seed + job.episode, epsilon=eps)
     summary = rollout.summary()
     n = len(rollout.frames)

@@ -176,9 +176,27 @@ class Models:
     meanpool_meta: dict | None = None
     policies: dict[str, LoadedPolicy] = field(default_factory=dict)
 
+    def latents(self, rgb) -> torch.Tensor:
+        """`E` on a video: rgb (T, H, W, 3) uint8 -> the frames' latents (T, tokens, D), without grad."""
+        with torch.inference_mode():
+            return self.encoder.latents(torch.from_numpy(rgb)[None])[0]
+
+    def encode(self, rgb) -> torch.Tensor:
+        """`E` on one observed frame: rgb (H, W, 3) uint8 -> (tokens, D); the closed loop's encoder."""
+        with torch.inference_mode():
+            return self.encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
+
     def predictor_metas(self) -> list[dict]:
         demo = self.policies["demo_dp"].predictor_meta if "demo_dp" in self.policies else None
         return [m for m in (self.predictor_meta, self.meanpool_meta, demo) if m is not None]
+
+
+def start_worker(threads: int, config: dict) -> DemoJepaConfig:
+    """A rollout worker's first step: its torch threads (`threads`, 0 = as they are) and its config
+    (`config`, a `DemoJepaConfig.to_dict()`)."""
+    if threads:
+        torch.set_num_threads(threads)
+    return DemoJepaConfig.from_dict(config)
 
 
 def load_models(world_model: str | Path, predictor: str | Path | None = None, meanpool: str | Path | None = None,

@@ -45,6 +45,16 @@ def worker_cache(name: str, factory: Callable[[], Any]) -> Any:
     return _STATE[name]
 
 
+def keyed_worker_cache(name: str, key: tuple, load: Callable[[], dict]) -> dict:
+    """`worker_cache(name)` as a dict of what `load()` returns (with `key`), loaded again when a later
+    item of this process brings another `key` (another run's models, say)."""
+    cache = worker_cache(name, dict)
+    if cache.get("key") != key:
+        cache.clear()
+        cache.update(load(), key=key)
+    return cache
+
+
 def _exit_with_parent(parent: int) -> None:
     """Watchdog loop of a worker: exit at once (no clean-up: the parent owns every output) when the
     process that started it is gone. An orphan is re-parented (to init or a subreaper), so its

@@ -187,46 +187,37 @@ def _worker_state(ctx: Context) -> dict:
     from demojepa.runs import load_models
     from pipelines.episode import SceneCache
     from pipelines.pairs import open_pairs
-    from pipelines.workers import worker_cache
+    from pipelines.workers import keyed_worker_cache
 
-    cache = worker_cache("imitation", dict)
     key = (ctx.world_model, ctx.predictor, ctx.meanpool, ctx.policies, ctx.pairs, ctx.ensemble)
-    if cache.get("key") != key:
-        cache.clear()
-        models = load_models(ctx.world_model, ctx.predictor, ctx.meanpool, policies=dict(ctx.policies),
-                             ensemble=ctx.ensemble)
-        cache.update(key=key, models=models, pairs=open_pairs(ctx.pairs), scenes=SceneCache())
-    return cache
+    return keyed_worker_cache("imitation", key, lambda: dict(
+        models=load_models(ctx.world_model, ctx.predictor, ctx.meanpool, policies=dict(ctx.policies),
+                           ensemble=ctx.ensemble),
+        pairs=open_pairs(ctx.pairs), scenes=SceneCache()))
 
 
 def run_job(item: tuple[Context, Job]) -> dict:
     """Worker entry point: one closed-loop rollout; returns its JSON record."""
-    import torch
-
     from demojepa.evaluate.tracking import closest_approach, first_shut, tracking
     from demojepa.imitate import Prompt, demo_epsilon, imitate, make_actor
+    from demojepa.runs import start_worker
     from demojepa.target_arm import TargetArm
     from pipelines.camera import CameraSpec
     from pipelines.tasks import get_task
 
     ctx, job = item
-    if ctx.threads:
-        torch.set_num_threads(ctx.threads)
+    cfg = start_worker(ctx.threads, ctx.config)
     st = _worker_state(ctx)
-    cfg = DemoJepaConfig.from_dict(ctx.config)
     models, pairs = st["models"], st["pairs"]
     delta, _ = predictor_delta_and_split(models, cfg)
-    encoder = models.encoder
     pair = pairs.pair(job.pair)
     ss = pairs.source.episode_slice(job.source_episode)
     src = pairs.source.frames("rgb", ss.start, ss.stop)
     ts = pairs.target.episode_slice(job.target_episode)
-    with torch.inference_mode():
-        z_s = encoder.latents(torch.from_numpy(src)[None])[0]
+    z_s = models.latents(src)
 
     def target_latents():
-        with torch.inference_mode():
-            return encoder.latents(torch.from_numpy(pairs.target.frames("rgb", ts.start, ts.stop))[None])[0]
+        return models.latents(pairs.target.frames("rgb", ts.start, ts.stop))
 
     spec = METHODS[job.method]
     prompt = Prompt(z_s, delta, pair["frame_map"], target_latents, job.task,
@@ -237,12 +228,8 @@ def run_job(item: tuple[Context, Job]) -> dict:
     camera = CameraSpec.from_attrs(t_attrs["camera"])
     arm = TargetArm.of_store(t_attrs, job.task, job.variation, job.seed, cfg.imitate, st["scenes"])
 
-    def encode(rgb):
-        with torch.inference_mode():
-            return encoder.latents(torch.from_numpy(rgb)[None, None])[0, 0]
-
     eps, motion = demo_epsilon(z_s, cfg.imitate, cfg.plan.distance, cfg.plan.view_weights)
-    rollout = imitate(arm, encode, goals, make_actor(spec, models, cfg, prompt), len(src), delta, cfg.imitate,
+    rollout = imitate(arm, models.encode, goals, make_actor(spec, models, cfg, prompt), len(src), delta, cfg.imitate,
                       seed=ctx.seed + job.pair, epsilon=eps)
     target_states = pairs.target.frames("state", ts.start, ts.stop)           # the paired recording's (T, 7)
     track = tracking(rollout.log, target_states, pair["frame_map"], delta,
@@ -333,11 +320,8 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
         ss = source.episode_slice(j.source_episode)
         step_limit(ss.stop - ss.start, delta, cfg.imitate, walk=walk)
     if walk and not cfg.imitate.epsilon_scale:   # refuse a fixed epsilon off the demos' scale (the first demo's) up front
-        import torch
-
         ss = source.episode_slice(jobs[0].source_episode)
-        with torch.inference_mode():
-            z_s = st["models"].encoder.latents(torch.from_numpy(source.frames("rgb", ss.start, ss.stop))[None])[0]
+        z_s = st["models"].latents(source.frames("rgb", ss.start, ss.stop))
         check_epsilon(cfg.imitate.epsilon, demo_motion(z_s, cfg.plan.distance, cfg.plan.view_weights), cfg.plan.distance)
 
     out = Path(out)
