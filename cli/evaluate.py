@@ -162,7 +162,8 @@ def eval_imitate_cmd(
     vpp: Optional[Path] = typer.Option(None, "--vpp", help="VPP run (`djepa train vpp`) for `-m vpp`."),
     task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (default: every task of the suite)."),
     ensemble: list[Path] = typer.Option([], "--ensemble", help="More world-model runs over the same encoder (repeat): "
-                                        "CEM plans on the mean of their and --world-model's predictions."),
+                                        "CEM plans on the mean of their and --world-model's predictions "
+                                        "(--set plan.disagreement=1: penalised by their spread)."),
     videos: int = typer.Option(1, min=0, help="Scenes per task and method that get a video (source | target)."),
     config: str = typer.Option("tiny", help="Preset or YAML whose `plan` (CEM) and `imitate` sections apply."),
     overrides: list[str] = typer.Option([], "--set", help="Override a field: --set plan.samples=200."),

@@ -19,6 +19,14 @@ integrated from candidate i's actions (exact, as V-JEPA 2-AC advances the pose) 
 tool position and gripper the world model's state probe reads off the goal latent. w = 0 is the
 paper's energy.
 
+With `disagreement` lambda > 0 (an ensemble of world models, `MeanWorldModel`: members trained apart)
+the energy is pessimistic where the members disagree, as in model-based offline RL (PETS, MOPO): the
+planner otherwise picks the actions one model is wrong about (README, realised / promised progress),
+
+    E_i = d(mean_m z^m_{t+H}, goal) + lambda * mean_m d(z^m_{t+H}, mean_m z^m_{t+H}),
+
+the second term on the same distance as the first; lambda = 0 plans on the members' mean alone.
+
 With `gripper: branches` the gripper is not searched: CEM runs twice over the arm's motion, with
 dgripper 0 throughout (keep) and with dgripper +-`gripper_toggle` at the first step (toggle: close
 when the measured closing fraction is below `pipelines.actions.SHUT`, else open), and the branch of
@@ -43,7 +51,7 @@ from dataclasses import dataclass, field
 import torch
 
 from demojepa.config import PlanConfig
-from demojepa.world_model import energy, integrate_states
+from demojepa.world_model import disagreement, energy, integrate_states
 from pipelines.actions import SHUT
 
 
@@ -84,6 +92,9 @@ class CEMPlanner:
         if cfg.state_weight > 0 and getattr(world_model, "state_probe", None) is None:
             raise ValueError("plan.state_weight > 0 needs a world model with a state probe "
                              "(trained with world_model.state_probe: true); set plan.state_weight=0")
+        if cfg.disagreement > 0 and len(getattr(world_model, "members", ())) < 2:
+            raise ValueError("plan.disagreement > 0 needs an ensemble of world models (djepa eval imitate "
+                             "--ensemble RUN); set plan.disagreement=0")
         self.cfg = cfg
         self.world_model = world_model
         self.device = torch.device(device)
@@ -148,7 +159,10 @@ class CEMPlanner:
         """Energy of each action sequence (B, H, 7) -> (B,): one batched rollout, final frame only
         (plus the proprioceptive term when `state_weight` > 0)."""
         actions = actions.to(self.device)
-        e = energy(self.final_latents(z_t, s_t, actions), goal, self.cfg.distance, self.cfg.view_weights)
+        members = self.member_latents(z_t, s_t, actions)
+        e = energy(members.mean(0), goal, self.cfg.distance, self.cfg.view_weights)
+        if self.cfg.disagreement > 0:
+            e = e + self.cfg.disagreement * disagreement(members, self.cfg.distance, self.cfg.view_weights)
         if self.cfg.state_weight > 0:
             s_t = torch.as_tensor(s_t, dtype=torch.float32, device=self.device).reshape(1, 7)
             s_final = integrate_states(s_t.expand(len(actions), 7), actions)[:, -1]
@@ -156,19 +170,32 @@ class CEMPlanner:
                 s_final, self.world_model.probe_state(goal.to(self.device)))
         return e.float().cpu()
 
-    def final_latents(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """F_wm's latents (B, N, D) of the frame after each whole action sequence (B, H, 7): one batched rollout
-        (under bfloat16 autocast with `plan.bf16`, returned in float32)."""
+    def member_latents(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """F_wm's latents (M, B, N, D) of the frame after each whole action sequence (B, H, 7), per member of an
+        ensemble (M = 1 for one world model): one batched rollout each (under bfloat16 autocast with
+        `plan.bf16`, returned in float32)."""
+        wm = self.world_model
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
-            return self.world_model.rollout(z_t, s_t, actions)[:, -1].float()
+            if hasattr(wm, "member_rollouts"):
+                return wm.member_rollouts(z_t, s_t, actions)[:, :, -1].float()
+            return wm.rollout(z_t, s_t, actions)[None, :, -1].float()
+
+    def final_latents(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """F_wm's latents (B, N, D) after each action sequence: the members' mean (`member_latents`)."""
+        return self.member_latents(z_t, s_t, actions).mean(0)
 
     @torch.inference_mode()
-    def predict(self, z_t: torch.Tensor, s_t: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """F_wm's latents (N, D) of the next frame after one world-model action (7,) from (z_t, s_t): the
-        closed loop compares them with the frame the arm then shows (on-policy model error)."""
+    def predict_members(self, z_t: torch.Tensor, s_t: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Each member's latents (M, N, D) of the next frame after one world-model action (7,) from (z_t, s_t):
+        the closed loop compares their mean with the frame the arm then shows (on-policy model error) and
+        logs their spread (`disagreement`)."""
         s_t = torch.as_tensor(s_t, dtype=torch.float32).to(self.device)
         a = torch.as_tensor(action, dtype=torch.float32).reshape(1, 1, 7).to(self.device)
-        return self.final_latents(z_t.to(self.device), s_t, a)[0].float().cpu()
+        return self.member_latents(z_t.to(self.device), s_t, a)[:, 0].cpu()
+
+    def predict(self, z_t: torch.Tensor, s_t: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The members' mean (N, D) of `predict_members`: F_wm's next frame."""
+        return self.predict_members(z_t, s_t, action).mean(0)
 
     @torch.inference_mode()
     def plan(self, z_t: torch.Tensor, s_t: torch.Tensor, goal: torch.Tensor,

@@ -236,6 +236,7 @@ class PlanConfig(_Strict):
     gripper_toggle: float = 0.5     # |dgripper| of the toggling branch (recorded closes: 0.5-0.8 in one frame)
     gripper_std: float = 1.0        # "absolute": initial std of the closing target
     bf16: bool = False              # rollouts under bfloat16 autocast (CPU; pays where matmuls have bf16: README, CEM latency)
+    disagreement: float = 0.0       # + lambda x the ensemble members' spread (--ensemble): the pessimism of cem.py (0: none)
 
     @model_validator(mode="after")
     def _check(self):
@@ -249,8 +250,8 @@ class PlanConfig(_Strict):
             raise ValueError("init_std, min_std, max_rotation must be >= 0 and max_translation > 0")
         if not self.gripper_range[0] <= 0 <= self.gripper_range[1]:
             raise ValueError("gripper_range must contain 0")
-        if self.state_weight < 0 or self.gripper_std <= 0:
-            raise ValueError("state_weight must be >= 0 and gripper_std > 0")
+        if min(self.state_weight, self.disagreement) < 0 or self.gripper_std <= 0:
+            raise ValueError("state_weight and disagreement must be >= 0 and gripper_std > 0")
         _check_view_weights(self.view_weights)
         if self.gripper == "branches" and not 0 < self.gripper_toggle <= self.gripper_range[1]:
             raise ValueError(f"gripper_toggle must be in (0, gripper_range[1] = {self.gripper_range[1]}]")
@@ -302,9 +303,8 @@ class PolicyConfig(_Strict):
     horizon: int = 8                # actions predicted per chunk (paper: 1)
     execute: int = 4                # actions run per chunk before predicting again
     obs_frames: int = 2             # frames of history conditioned on
-    # what the policy sees each frame through: "latents" = the frozen encoder's patch latents (the
-    # paper's DP head); "pixels" = its own CNN trained end to end on the RGB frames (diffusion_policy's
-    # way), with random shifts of up to `shift` px as augmentation
+    # what the policy sees each frame through: "latents" = the frozen encoder's patch latents (the paper's
+    # DP head); "pixels" = its own CNN trained end to end on the RGB frames (diffusion_policy's way), with random shifts of up to `shift` px
     vision: Literal["latents", "pixels"] = "latents"
     shift: int = 4
     diffusion_steps: int = 100      # paper: 100

@@ -41,7 +41,7 @@ import torch
 
 from demojepa.config import ImitateConfig
 from demojepa.cem import CEMPlanner, PlanResult
-from demojepa.world_model import energy
+from demojepa.world_model import disagreement, energy
 
 
 class ImitationError(ValueError):
@@ -276,7 +276,8 @@ class StepLog:
     action, whether `i` advanced, and the arm's measured state after the step (7,). With a world-model
     actor, on the planner's distance: `predicted`, d(F_wm(z, s, a), goal), the distance F_wm promised for
     the executed action; `model_error`, d(F_wm(z, s, a), z_next), how far the frame the arm then showed
-    is from F_wm's prediction; `copy_error`, d(z, z_next), the same for copying the current frame."""
+    is from F_wm's prediction; `copy_error`, d(z, z_next), the same for copying the current frame; with an
+    ensemble, `disagreement`, its members' spread about that prediction (`world_model.disagreement`)."""
 
     k: int
     i: int
@@ -288,6 +289,7 @@ class StepLog:
     predicted: float | None = None
     model_error: float | None = None
     copy_error: float | None = None
+    disagreement: float | None = None
 
 
 @dataclass
@@ -399,7 +401,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
         z = encode(rgb)
         i, waited = 0, 0
         goal = goals.goal(i, z)
-        predict = getattr(actor, "predict", None)      # a world-model actor: on-policy model figures
+        predict = getattr(actor, "predict_members", None)      # a world-model actor: on-policy model figures
 
         def d(a: torch.Tensor, b: torch.Tensor) -> float:   # the planner's distance (an actor with goals has one)
             return float(energy(a, b, actor.distance, actor.view_weights))
@@ -407,13 +409,17 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
         for k in range(limit):
             plan = actor.act(z, torch.as_tensor(s, dtype=torch.float32), goal, gen, rgb=rgb)
             action = plan.actions[0].double().numpy()
-            z_pred = None if predict is None else predict(z, s, plan.actions[0])
+            members = None if predict is None else predict(z, s, plan.actions[0])
+            z_pred = None if members is None else members.mean(0)
             arm.execute(action)
             rgb, s = arm.observe()
             z_next = encode(rgb)
             D = None if goal is None else d(z_next, goal)
             model = {} if z_pred is None else {"model_error": d(z_pred, z_next), "copy_error": d(z, z_next),
-                                               "predicted": None if goal is None else d(z_pred, goal)}
+                                               "predicted": None if goal is None else d(z_pred, goal),
+                                               "disagreement": float(disagreement(members, actor.distance,
+                                                                                  actor.view_weights))
+                                               if len(members) > 1 else None}
             waited += 1
             advanced = D is not None and (D < epsilon or (cfg.patience > 0 and waited >= cfg.patience))
             if advanced:

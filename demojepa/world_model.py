@@ -248,7 +248,8 @@ class MeanWorldModel(nn.Module):
     """An ensemble of world models over one encoder's latents, planned on as one: `rollout` is the mean of
     the members' predictions, so an action that only one member is wrong about moves the prediction half
     as far (the planner exploits a single model's errors: README, "the world model on the states the loop
-    visits"). The state probe is the first member's."""
+    visits"). `member_rollouts` keeps them apart, for the planner's disagreement penalty
+    (`plan.disagreement`). The state probe is the first member's."""
 
     def __init__(self, members: list[nn.Module]):
         super().__init__()
@@ -257,8 +258,12 @@ class MeanWorldModel(nn.Module):
         self.members = nn.ModuleList(members)
         self.state_probe = members[0].state_probe
 
+    def member_rollouts(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Each member's rollout, stacked: (M, B, H, N, D)."""
+        return torch.stack([m.rollout(z_t, s_t, actions) for m in self.members])
+
     def rollout(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return torch.stack([m.rollout(z_t, s_t, actions) for m in self.members]).mean(0)
+        return self.member_rollouts(z_t, s_t, actions).mean(0)
 
     def probe_state(self, z: torch.Tensor) -> torch.Tensor:
         return self.members[0].probe_state(z)
@@ -297,6 +302,12 @@ def energy(z_pred: torch.Tensor, goal: torch.Tensor, kind: str = "l1",
     else:
         raise ValueError(f"unknown energy {kind!r} (l1, l2)")
     return weigh_views(d, view_weights).mean(dim=(-2, -1))
+
+
+def disagreement(members: torch.Tensor, kind: str = "l1", view_weights: tuple[float, ...] | None = None) -> torch.Tensor:
+    """The spread of an ensemble's predictions (M, ..., N, D) -> (...): the mean over members of each one's
+    `energy` distance to the members' mean (0 for one member)."""
+    return energy(members, members.mean(0), kind, view_weights).mean(0)
 
 
 def check_view_weights(view_weights: tuple[float, ...] | None, views: int, name: str = "plan.view_weights") -> None:

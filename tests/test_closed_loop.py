@@ -188,6 +188,19 @@ def test_wilson_interval():
     assert wilson(3, 10)[1] < wilson(6, 10)[1] and wilson(1, 3)[1] > 0.6
 
 
+def test_the_disagreement_error_correlation_ranks_the_steps_of_every_rollout():
+    """Pooled over rollouts, a spread that grows with the error correlates 1, one that shrinks with it -1;
+    without an ensemble's spread (None) there is no figure."""
+    from demojepa.evaluate.report import disagreement_error_correlation as corr
+
+    def rollouts(spread):
+        return [{"log": [{"disagreement": spread(e), "model_error": e} for e in errs]}
+                for errs in ([0.1, 0.4], [0.2, 0.3, 0.9])]
+    assert corr(rollouts(lambda e: e ** 2)) == pytest.approx(1.0)
+    assert corr(rollouts(lambda e: 1 - e)) == pytest.approx(-1.0)
+    assert corr(rollouts(lambda e: None)) is None and corr([{}]) is None
+
+
 def test_epsilon_on_the_wrong_scale_is_refused_and_a_calibrated_one_is_per_demo():
     from demojepa.imitate import ImitationError, check_epsilon, demo_epsilon, demo_motion
 

@@ -161,6 +161,38 @@ def _loop(gain, cfg: ImitateConfig, length=8):
     return imitate(PointArm(gain), encode, NaiveGoals(z_s, 1), CEMPlanner(plan, PointWorldModel()), length, 1, cfg)
 
 
+class ShiftWorldModel(torch.nn.Module):
+    """Every latent moves by `gx` dx + `gy` dy of the summed actions (an ensemble member, `MeanWorldModel`)."""
+
+    def __init__(self, gx, gy):
+        super().__init__()
+        self.gx, self.gy, self.state_probe = gx, gy, None
+
+    def rollout(self, z_t, s_t, actions):
+        a = actions.cumsum(dim=1)
+        return z_t + (self.gx * a[..., :1] + self.gy * a[..., 1:2])[..., None] * torch.ones(N_TOK, DIM)
+
+
+def test_the_disagreement_penalty_plans_where_the_ensemble_agrees():
+    """Two members agree on dx and disagree on dy (one ignores it, one moves 4x with it): their mean promises
+    the goal 0.08 away only with dy, past the 0.05 m bound for dx alone. Planned on the mean, CEM takes dy;
+    with `plan.disagreement` it keeps to dx, where both members agree, and comes as near as the bound lets."""
+    from demojepa.world_model import MeanWorldModel, disagreement
+
+    ens = MeanWorldModel([ShiftWorldModel(1.0, 0.0), ShiftWorldModel(1.0, 4.0)])
+    z_t, goal = torch.zeros(N_TOK, DIM), torch.full((N_TOK, DIM), 0.08)
+    cfg = PlanConfig(horizon=1, samples=200, elites=20, iterations=8, init_std=(0.02, 0.02, 0, 0, 0, 0, 0))
+    plans = {lam: CEMPlanner(cfg.model_copy(update={"disagreement": lam}), ens).plan(
+        z_t, torch.zeros(7), goal, torch.Generator().manual_seed(0)).actions[0] for lam in (0.0, 2.0)}
+    assert plans[0.0][1] > 0.015                      # on the mean: dy, which only one member believes in
+    assert abs(float(plans[2.0][1])) < 0.005 and plans[2.0][0] > 0.045   # penalised: dx to the bound
+    members = ens.member_rollouts(z_t, None, torch.tensor([[[0.0, 0.01, 0, 0, 0, 0, 0]]]))[:, :, -1]
+    assert torch.allclose(disagreement(members), torch.tensor([0.02]))   # each 2 x 0.01 from the mean
+    assert float(disagreement(members[:1])) == 0.0
+    with pytest.raises(ValueError, match="ensemble"):
+        CEMPlanner(cfg.model_copy(update={"disagreement": 1.0}), ShiftWorldModel(1.0, 0.0))
+
+
 def test_goal_advances_exactly_when_the_distance_is_below_epsilon():
     r = _loop(1.0, ImitateConfig(epsilon=0.005))
     assert r.reason == "demo_end" and r.final_index == 7 and r.steps == 7   # one goal per step
@@ -396,6 +428,8 @@ def test_an_ensembles_evaluation_records_its_members_and_refuses_to_mix_with_ano
                                  tasks=["push_button"], episodes=1, videos=0, ensemble=ens)
         logs[name] = [json.loads(x)["log"] for x in (tmp_path / name / "rollouts.jsonl").read_text().splitlines()]
         assert summary["ensemble"] == (ens or [])
+        spread = [s["disagreement"] for log in logs[name] for s in log]   # a run with itself: no spread
+        assert spread and all((x is None) if ens is None else abs(x) < 1e-6 for x in spread)
     np.testing.assert_allclose(*[np.array([s["action"] for log in logs[k] for s in log]) for k in ("pair", "alone")],
                                atol=1e-5)
     assert json.loads((tmp_path / "pair" / "run.json").read_text())["ensemble"] == [str(d / "s0")]

@@ -45,7 +45,8 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
                       "seconds_per_step": _mean([r["seconds"] / r["steps"] for r in rs if r.get("steps")]),
                       # F_wm's next-frame error / copy-last's on the visited states (demojepa.imitate.onpolicy)
                       "onpolicy_copy_last_ratio": _mean([r.get("onpolicy_copy_last_ratio") for r in rs]),
-                      "progress_realised_over_promised": realised_over_promised(rs)}
+                      "progress_realised_over_promised": realised_over_promised(rs),
+                      "disagreement_error_correlation": disagreement_error_correlation(rs)}
                   for m in methods if (rs := [r for r in records if r["method"] == m])}
     if "oracle" in methods and "random" in methods:
         sanity["oracle_minus_random_per_task"] = {
@@ -65,6 +66,19 @@ def realised_over_promised(rs: list[dict]) -> float | None:
     rs = [r for r in rs if r.get("progress_steps")]
     promised = sum(r["progress_promised"] * r["progress_steps"] for r in rs)
     return sum(r["progress_realised"] * r["progress_steps"] for r in rs) / promised if promised > 0 else None
+
+
+def disagreement_error_correlation(rs: list[dict]) -> float | None:
+    """Whether an ensemble's disagreement warns of its errors: the rank (Spearman) correlation, over the
+    rollouts' steps, of the members' spread about their prediction with the prediction's error against the
+    frame the arm then showed (`StepLog.disagreement`, `model_error`); None without an ensemble."""
+    pairs = [(s["disagreement"], s["model_error"]) for r in rs for s in r.get("log", [])
+             if s.get("disagreement") is not None and s.get("model_error") is not None]
+    if len(pairs) < 3:
+        return None
+    ranks = np.argsort(np.argsort(np.asarray(pairs), axis=0), axis=0).astype(float)
+    c = np.corrcoef(ranks.T)[0, 1]
+    return None if np.isnan(c) else float(c)
 
 
 def _follows_goals(r: dict) -> bool:
@@ -153,7 +167,9 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
                                ("world model on the visited states, next-frame error / copy-last's",
                                 "onpolicy_copy_last_ratio", False),
                                ("goal distance gained per step, realised / F_wm's promise",
-                                "progress_realised_over_promised", False)):
+                                "progress_realised_over_promised", False),
+                               ("ensemble disagreement vs next-frame error, rank correlation",
+                                "disagreement_error_correlation", False)):
         cells = [per.get(m, {}).get(key) for m in methods]
         if always or any(c is not None for c in cells):
             lines.append(f"| | {label} | " + " | ".join("-" if c is None else f"{c:.2f}" for c in cells) + " |")
