@@ -82,8 +82,8 @@ class PlanResult:
 
 class CEMPlanner:
     """CEM on a world model exposing `rollout(z_t, s_t, actions (B, H, 7)) -> (B, H, N, D)`.
-    `final_latents` is the one place that calls the world model, `energies` the one place that scores
-    candidates (a subclass may change how).
+    (an ensemble also `member_rollouts`, (M, B, H, N, D)). `member_latents` is the one place that calls the
+    world model, `energies` the one place that scores candidates (a subclass may change how).
 
     `plan` is deterministic given `generator`. With `warm_start`, the next call starts its mean from
     this call's plan shifted by one step (receding horizon); `reset()` forgets it."""
