@@ -82,6 +82,8 @@ def eval_world_model_cmd(
     windows: int = typer.Option(256, min=1, help="Held-out windows to evaluate (a seeded sample)."),
     random_actions: int = typer.Option(16, min=1, help="Wrong actions per transition in the action-sensitivity check."),
     plan_windows: int = typer.Option(32, min=0, help="Windows on which CEM plans toward the recorded frame H ahead (0: skip)."),
+    ensemble: list[Path] = typer.Option([], "--ensemble", help="More world-model runs over the same encoder (repeat): "
+                                        "evaluate their and --checkpoint's mean prediction (CEM as eval imitate's)."),
     config: str = typer.Option("tiny", help="Preset or YAML whose `plan` section CEM uses."),
     overrides: list[str] = typer.Option([], "--set", help="Override a field: --set plan.samples=200."),
     seed: int = typer.Option(0),
@@ -102,7 +104,7 @@ def eval_world_model_cmd(
             job = bar.add_task("rollouts", total=None)
             result = eval_world_model(str(checkpoint), str(store), steps=steps, max_windows=windows,
                                       random_actions=random_actions, seed=seed, plan_windows=plan_windows,
-                                      plan_cfg=model_config(config, overrides).plan,
+                                      plan_cfg=model_config(config, overrides).plan, ensemble=tuple(map(str, ensemble)),
                                       progress=lambda d, n: bar.update(job, completed=d, total=n))
     except (StoreError, DataError, CheckpointError, ValueError, OSError) as e:
         fail(str(e))

@@ -13,8 +13,9 @@ they were trained on, side by side, each as `<name>.safetensors` + `<name>.json`
     vpp           encoder.*  policy.*  video.*   former.*    (latent video model, Video Former)
 
 Training checkpoints (`ckpt_*`, resumable) live in the same directory (`demojepa.train.loop`).
-Evaluations and the planner read runs only through this module: `load_world_model`,
-`load_dreamer`, `load_models` (a typed container of everything a closed-loop rollout needs).
+Evaluations and the planner read runs only through this module: `load_world_model` (`load_world_models`:
+with an ensemble's members), `load_dreamer`, `load_models` (a typed container of everything a closed-loop
+rollout needs).
 """
 
 from __future__ import annotations
@@ -199,6 +200,24 @@ def start_worker(threads: int, config: dict) -> DemoJepaConfig:
     return DemoJepaConfig.from_dict(config)
 
 
+def load_world_models(world_model: str | Path, ensemble: tuple[str | Path, ...] = (),
+                      device: torch.device | None = None) -> tuple[VisionTransformer, torch.nn.Module, dict]:
+    """(encoder, world model, meta) of a world-model run (`load_world_model`); with `ensemble` (more runs over
+    the same encoder, for the same arm) the world model is all of theirs as one `MeanWorldModel`, the meta
+    stays the first run's (its split, its robot)."""
+    from demojepa.world_model import MeanWorldModel
+
+    encoder, wm, meta = load_world_model(world_model, device or torch.device("cpu"))
+    members = [wm]
+    for path in ensemble:
+        enc_m, wm_m, meta_m = load_world_model(path, device or torch.device("cpu"))
+        if not same_weights(encoder, enc_m) or meta_m.get("robot") != meta.get("robot"):
+            raise CheckpointError(f"the ensemble's world model {path} was trained on another encoder or arm than "
+                                  f"{world_model}: an ensemble predicts in one latent space, for one arm")
+        members.append(wm_m)
+    return encoder, (MeanWorldModel(members) if ensemble else wm), meta
+
+
 def load_models(world_model: str | Path, predictor: str | Path | None = None, meanpool: str | Path | None = None,
                 device: torch.device | None = None, *, policies: dict[str, str | Path] | None = None,
                 ensemble: tuple[str | Path, ...] = ()) -> Models:
@@ -206,18 +225,8 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
     `POLICY_METHODS` -> run); all must share one encoder (the goals, the policies' inputs and the
     world model's latents live in one space). With `ensemble` (more world-model runs) `world_model` is
     their `MeanWorldModel` with the first run's (`wm_meta` stays the first run's: its split, its robot)."""
-    from demojepa.world_model import MeanWorldModel
-
     device = device or torch.device("cpu")
-    encoder, wm, wm_meta = load_world_model(world_model, device)
-    members = [wm]
-    for path in ensemble:
-        enc_m, wm_m, meta_m = load_world_model(path, device)
-        if not same_weights(encoder, enc_m) or meta_m.get("robot") != wm_meta.get("robot"):
-            raise CheckpointError(f"the ensemble's world model {path} was trained on another encoder or arm than "
-                                  f"{world_model}: an ensemble predicts in one latent space, for one arm")
-        members.append(wm_m)
-    models = Models(encoder, MeanWorldModel(members) if ensemble else wm, wm_meta)
+    models = Models(*load_world_models(world_model, ensemble, device))
     for name, path in (("predictor", predictor), ("meanpool", meanpool)):
         if path:
             enc_p, pred, meta = load_dreamer(path, device)

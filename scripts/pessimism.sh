@@ -1,33 +1,51 @@
 #!/usr/bin/env bash
-# The disagreement penalty (plan.disagreement, README "A pessimistic planner") on the recipe's stage 0:
-# a second stage 0 with another seed on the same held-out scenes, then the oracle on the 30 held-out
-# scenes of reach, push_button and close_drawer, planned three ways under the same CEM budget
-# (N 64, K 8, plan.bf16): on stage 0 alone, on the two seeds' mean, and on their mean penalised by their
-# disagreement (LAMBDA, default 1). Resumable: rerun the same command after a kill.
+# The disagreement penalty (plan.disagreement, README "A pessimistic planner") on the recipe's data and
+# encoder: stage 0 trained with more seeds on the same held-out scenes (runs OUT/s0_seedN), then, planned
+# three ways under one CEM budget (N 64, K 8, plan.bf16) -- on the first member alone, on the members'
+# mean, and on their mean penalised by their disagreement (LAMBDA, default 1) --
+#   offline: `eval world-model` (CEM toward the recordings' own frames, PLAN_WINDOWS held-out windows), and
+#   closed loop: the oracle on SCENES held-out scenes per task of reach, push_button, close_drawer.
+# Resumable: rerun the same command after a kill (every step with its summary is skipped).
 #
-#   bash scripts/pessimism.sh [OUT]      after STOP_AFTER=stage0 bash scripts/closed_loop.sh OUT (default runs/cl)
-#   ROWS="pessimist alone" bash scripts/pessimism.sh OUT      only some rows (default: pessimist alone mean)
-#   SEED1_STEPS=3000 bash scripts/pessimism.sh OUT            the second seed's length (default 6000)
+#   bash scripts/pessimism.sh [OUT]   after STOP_AFTER=stage0 bash scripts/closed_loop.sh OUT (default runs/cl)
+#   SEEDS="1 2" MEMBERS="runs/cl/s0_seed1 runs/cl/s0_seed2" bash scripts/pessimism.sh runs/cl
+#       members of other seeds (default SEEDS=1, MEMBERS="OUT/s0 OUT/s0_seed1"; a stage 0 stuck at copy-last
+#       cannot be a member: its summary says so)
+#   SEED_STEPS=3000   the trained seeds' length (default 6000, the recipe's)
+#   ROWS="pessimist alone"   closed-loop rows (default: pessimist alone mean); SCENES=3: a 9-scene screen
 source "$(dirname "$0")/recipe_env.sh" "$@"
-[ -f "$R/stage0.json" ] || { echo "$R/stage0.json is missing: run STOP_AFTER=stage0 bash scripts/closed_loop.sh $R" >&2; exit 1; }
+[ -d "$R/enc" ] || { echo "$R/enc is missing: run STOP_AFTER=stage0 bash scripts/closed_loop.sh $R" >&2; exit 1; }
 LAMBDA="${LAMBDA:-1}"
-SEED1_STEPS="${SEED1_STEPS:-6000}"
-save "$R/stage0_seed1.json" $B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0_seed1" "${C[@]}" \
-    "${SPLIT[@]}" --set stage0.optim.unit=steps --set stage0.optim.total="$SEED1_STEPS" --set run.ckpt_every=500 \
-    --set run.seed=1 --set data.split_seed=0 --json
+SCENES="${SCENES:-10}"
+for seed in ${SEEDS:-1}; do
+    save "$R/stage0_seed$seed.json" $B train stage0 --store "$R/panda.zarr" --encoder "$R/enc" --out "$R/s0_seed$seed" \
+        "${C[@]}" "${SPLIT[@]}" --set stage0.optim.unit=steps --set stage0.optim.total="${SEED_STEPS:-6000}" \
+        --set run.ckpt_every=500 --set run.seed="$seed" --set data.split_seed=0 --json
+done
+read -r -a M <<< "${MEMBERS:-$R/s0 $R/s0_seed1}"
+ENS=(); for m in "${M[@]:1}"; do ENS+=(--ensemble "$m"); done
 F=("${C[@]}" "${SPLIT[@]}" --set plan.state_weight=0 "${LOOP[@]}" --set plan.bf16=true)
-EVAL=(eval imitate --world-model "$R/s0" --pairs "$R/pairs.zarr" -m oracle -t reach -t push_button -t close_drawer
-      -n 10 -w "$W" --json)
-for row in ${ROWS:-pessimist alone mean}; do
+TAG="$(basename "${M[0]}")"
+for row in alone mean pessimist; do
     case "$row" in
-        alone) save "$R/oracle_alone_bf16.json" $B "${EVAL[@]}" -o "$R/oracle_alone_bf16" "${F[@]}" ;;
-        mean) save "$R/oracle_mean_bf16.json" $B "${EVAL[@]}" -o "$R/oracle_mean_bf16" --ensemble "$R/s0_seed1" "${F[@]}" ;;
-        pessimist) save "$R/oracle_pessimist_bf16.json" $B "${EVAL[@]}" -o "$R/oracle_pessimist_bf16" \
-            --ensemble "$R/s0_seed1" "${F[@]}" --set plan.disagreement="$LAMBDA" ;;
-        *) echo "unknown row $row (alone, mean, pessimist)" >&2; exit 2 ;;
+        alone) WAY=() ;; mean) WAY=("${ENS[@]}") ;; pessimist) WAY=("${ENS[@]}" --set plan.disagreement="$LAMBDA") ;;
     esac
+    save "$R/wm_${TAG}_${row}.json" $B eval world-model --checkpoint "${M[0]}" --store "$R/panda.zarr" "${WAY[@]}" "${F[@]}" \
+        --plan-windows "${PLAN_WINDOWS:-64}" --json
 done
 for row in ${ROWS:-pessimist alone mean}; do
-    d="$R/oracle_${row}_bf16"
-    echo "== $row"; grep -E "^\| (grounding|bridging) \||seconds|realised|correlation" "$d/results.md" || true
+    case "$row" in
+        alone) WAY=() ;; mean) WAY=("${ENS[@]}") ;; pessimist) WAY=("${ENS[@]}" --set plan.disagreement="$LAMBDA") ;;
+        *) echo "unknown row $row (alone, mean, pessimist)" >&2; exit 2 ;;
+    esac
+    d="$R/oracle_${TAG}_${row}_n$SCENES"
+    save "$d.json" $B eval imitate --world-model "${M[0]}" --pairs "$R/pairs.zarr" -o "$d" "${WAY[@]}" "${F[@]}" \
+        -m oracle -t reach -t push_button -t close_drawer -n "$SCENES" -w "$W" --json
+done
+for row in alone mean pessimist; do
+    f="$R/wm_${TAG}_${row}.json"
+    [ -f "$f" ] && .venv/bin/python -c "import json, sys; p = json.load(open(sys.argv[1]))['planning_to_recorded_goals'];
+print(sys.argv[2], 'CEM to recorded goals: error / motion', round(p['error_over_motion'], 3))" "$f" "$row"
+    d="$R/oracle_${TAG}_${row}_n$SCENES"
+    [ -f "$d/results.md" ] && { echo "== $row"; grep -E "^\| (grounding|bridging) \||seconds|realised|correlation" "$d/results.md"; }
 done

@@ -256,6 +256,17 @@ def test_cli_train_and_eval(store, tmp_path):
     for d in plan["by_direction"].values():
         assert 0 <= d["error_mm_median"] <= plan["translation_error_mm_median"] + 1e-6
         assert 0 <= d["recorded_mm_median"] <= plan["recorded_translation_mm_median"] + 1e-6
+    # an ensemble of the run with itself predicts as the run; the disagreement penalty needs an ensemble
+    small = ["--steps", "2", "--windows", "16", "--random-actions", "4", "--plan-windows", "4", "--set", "plan.samples=16"]
+    base = ["eval", "world-model", "--checkpoint", str(tmp_path / "s0"), "--store", store, *small,
+            "--set", "plan.disagreement=1"]
+    res = runner.invoke(app, [*base, "--ensemble", str(tmp_path / "s0"), "--json"])
+    assert res.exit_code == 0, res.output
+    ens = json.loads(res.stdout[res.stdout.index("{"):])
+    assert ens["ensemble"] == [str(tmp_path / "s0")] and ev["ensemble"] == []
+    assert [r["error"] for r in ens["rollout"]] == pytest.approx([r["error"] for r in ev["rollout"]], rel=1e-4)
+    res = runner.invoke(app, base)
+    assert res.exit_code == 1 and "needs an ensemble" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, ["train", "encoder", "--store", store, "--out", str(tmp_path / "e"),
                               "--set", "encoder.dept=3"])
     assert res.exit_code == 2 and "encoder.dept" in res.output and "unknown field" in res.output

@@ -35,7 +35,7 @@ import torch
 from demojepa.config import PlanConfig
 from demojepa.data import DataError, StoreFrames
 from demojepa.latents import encode_source
-from demojepa.runs import load_world_model
+from demojepa.runs import load_world_models
 from demojepa.world_model import check_view_weights, energy
 from pipelines.store import EpisodeStore
 
@@ -106,11 +106,12 @@ class HeldOutLatents:
         return np.array([self.source.offsets[e] + s for e, s in windows])
 
 
-def held_out_latents(checkpoint: str | Path, store: str, device: torch.device, view_weights=None) -> HeldOutLatents:
-    """Load a world model and encode its held-out episodes of `store` (`held_out_episodes`); clear
-    errors for a store of another arm, no held-out episodes, frames of another size, `view_weights`
-    (the planner's) of another view count."""
-    encoder, wm, meta = load_world_model(checkpoint, device)
+def held_out_latents(checkpoint: str | Path, store: str, device: torch.device, view_weights=None,
+                     ensemble: tuple[str | Path, ...] = ()) -> HeldOutLatents:
+    """Load a world model (with `ensemble`, it and more runs as one `MeanWorldModel`: `load_world_models`)
+    and encode its held-out episodes of `store` (`held_out_episodes`); clear errors for a store of another
+    arm, no held-out episodes, frames of another size, `view_weights` (the planner's) of another view count."""
+    encoder, wm, meta = load_world_models(checkpoint, tuple(ensemble), device)
     check_view_weights(view_weights, encoder.cfg.views)
     with EpisodeStore.open(store) as s:
         robot, camera = s.attrs.get("robot"), s.attrs.get("camera")
@@ -130,12 +131,14 @@ def held_out_latents(checkpoint: str | Path, store: str, device: torch.device, v
 
 def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_windows: int = 256,
                      random_actions: int = 16, near_mm: float = 10.0, seed: int = 0, plan_windows: int = 32, plan_cfg=None,
-                     device: torch.device | None = None,
+                     device: torch.device | None = None, ensemble: tuple[str | Path, ...] = (),
                      progress: Callable[[int, int], None] | None = None) -> dict:
+    """The held-out figures above; with `ensemble` (more world-model runs) of the members' mean prediction,
+    and CEM toward recorded goals plans as `eval imitate --ensemble` does (`plan.disagreement` included)."""
     device = device or torch.device("cpu")
     plan_cfg = plan_cfg or PlanConfig()
     vw = plan_cfg.view_weights   # the energy's view weights: the rankings below score what CEM scores
-    d = held_out_latents(checkpoint, store, device, vw)
+    d = held_out_latents(checkpoint, store, device, vw, ensemble)
     encoder, wm, meta, episodes, h = d.encoder, d.wm, d.meta, d.episodes, d.h
     states, actions, offsets = d.states, d.actions, d.source.offsets
     rng = np.random.default_rng(seed)
@@ -195,7 +198,7 @@ def eval_world_model(checkpoint: str | Path, store: str, *, steps: int = 3, max_
         progress(2 * len(rows), 2 * len(rows))
     per_step = [{"step": k + 1, "error": float(err[k]), "copy_last": float(copy[k]),
                  "ratio": float(err[k] / max(copy[k], 1e-12))} for k in range(steps)]
-    return {"checkpoint": str(checkpoint), "store": str(store), "held_out": d.held_out,
+    return {"checkpoint": str(checkpoint), "ensemble": [str(e) for e in ensemble], "store": str(store), "held_out": d.held_out,
             "episodes": len(episodes), "windows": int(len(rows)), "rollout": per_step,
             "mean_ratio": float(np.mean([p["ratio"] for p in per_step])),
             # per view of a stacked-view frame (top to bottom): error / copy-last per step, and how far
