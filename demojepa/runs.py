@@ -226,7 +226,8 @@ def load_models(world_model: str | Path, predictor: str | Path | None = None, me
     world model's latents live in one space). With `ensemble` (more world-model runs) `world_model` is
     their `MeanWorldModel` with the first run's (`wm_meta` stays the first run's: its split, its robot)."""
     device = device or torch.device("cpu")
-    models = Models(*load_world_models(world_model, ensemble, device))
+    encoder, wm, wm_meta = load_world_models(world_model, ensemble, device)
+    models = Models(encoder, wm, wm_meta)
     for name, path in (("predictor", predictor), ("meanpool", meanpool)):
         if path:
             enc_p, pred, meta = load_dreamer(path, device)
