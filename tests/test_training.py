@@ -266,7 +266,7 @@ def test_cli_train_and_eval(store, tmp_path):
     assert ens["ensemble"] == [str(tmp_path / "s0")] and ev["ensemble"] == []
     assert [r["error"] for r in ens["rollout"]] == pytest.approx([r["error"] for r in ev["rollout"]], rel=1e-4)
     res = runner.invoke(app, base)
-    assert res.exit_code == 1 and "needs an ensemble" in res.output and "Traceback" not in res.output
+    assert res.exit_code == 2 and "needs an ensemble" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, ["train", "encoder", "--store", store, "--out", str(tmp_path / "e"),
                               "--set", "encoder.dept=3"])
     assert res.exit_code == 2 and "encoder.dept" in res.output and "unknown field" in res.output
