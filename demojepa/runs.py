@@ -207,10 +207,11 @@ def load_world_models(world_model: str | Path, ensemble: tuple[str | Path, ...] 
     stays the first run's (its split, its robot)."""
     from demojepa.world_model import MeanWorldModel
 
-    encoder, wm, meta = load_world_model(world_model, device or torch.device("cpu"))
+    device = device or torch.device("cpu")
+    encoder, wm, meta = load_world_model(world_model, device)
     members = [wm]
     for path in ensemble:
-        enc_m, wm_m, meta_m = load_world_model(path, device or torch.device("cpu"))
+        enc_m, wm_m, meta_m = load_world_model(path, device)
         if not same_weights(encoder, enc_m) or meta_m.get("robot") != meta.get("robot"):
             raise CheckpointError(f"the ensemble's world model {path} was trained on another encoder or arm than "
                                   f"{world_model}: an ensemble predicts in one latent space, for one arm")

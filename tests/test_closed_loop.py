@@ -199,6 +199,10 @@ def test_the_disagreement_error_correlation_ranks_the_steps_of_every_rollout():
     assert corr(rollouts(lambda e: e ** 2)) == pytest.approx(1.0)
     assert corr(rollouts(lambda e: 1 - e)) == pytest.approx(-1.0)
     assert corr(rollouts(lambda e: None)) is None and corr([{}]) is None
+    # tied spreads share their mean rank (1.5, 1.5, 3 against 1, 2, 3), and a spread that never varies says nothing
+    tied = [{"log": [{"disagreement": d, "model_error": e} for d, e in ((1, 1), (1, 2), (2, 3))]}]
+    assert corr(tied) == pytest.approx(3 ** 0.5 / 2)
+    assert corr(rollouts(lambda e: 0.5)) is None
 
 
 def test_epsilon_on_the_wrong_scale_is_refused_and_a_calibrated_one_is_per_demo():

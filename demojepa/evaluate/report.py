@@ -76,9 +76,12 @@ def disagreement_error_correlation(rs: list[dict]) -> float | None:
              if s.get("disagreement") is not None and s.get("model_error") is not None]
     if len(pairs) < 3:
         return None
-    ranks = np.argsort(np.argsort(np.asarray(pairs), axis=0), axis=0).astype(float)
-    c = np.corrcoef(ranks.T)[0, 1]
-    return None if np.isnan(c) else float(c)
+    from scipy.stats import spearmanr
+
+    spread, error = np.asarray(pairs, dtype=float).T
+    if np.ptp(spread) == 0 or np.ptp(error) == 0:    # a constant column ranks nothing
+        return None
+    return float(spearmanr(spread, error).statistic)   # tied values share their mean rank
 
 
 def _follows_goals(r: dict) -> bool:
