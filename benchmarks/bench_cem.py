@@ -29,7 +29,7 @@ import torch
 import demojepa.layers
 from demojepa.config import load_config
 from demojepa.encoder import VisionTransformer
-from demojepa.cem import CEMPlanner
+from demojepa.cem import CEMPlanner, bf16_pays
 from demojepa.world_model import WorldModel
 
 
@@ -100,7 +100,9 @@ def main() -> None:
     out = {"config": args.config, "threads": torch.get_num_threads(), "iterations": iters,
            "elites_fraction": cfg.plan.elites / cfg.plan.samples, "tokens_per_frame": z_t.shape[0],
            "encoder_params_M": sum(p.numel() for p in encoder.parameters()) / 1e6,
-           "world_model_params_M": sum(p.numel() for p in wm.parameters()) / 1e6}
+           "world_model_params_M": sum(p.numel() for p in wm.parameters()) / 1e6,
+           # whether this CPU has bfloat16 kernels: without them the planner ignores plan.bf16 (cem.bf16_pays)
+           "bf16_kernels": bf16_pays("cpu")}
     with torch.inference_mode():
         out["encode_ms_per_frame"] = 1e3 * median_time(lambda: encoder.latents(rgb), args.repeats)
     rows = []

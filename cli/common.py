@@ -121,9 +121,16 @@ def model_config(config: str, overrides: list[str]):
     from demojepa.config import ConfigError, load_config
 
     try:
-        return load_config(config, yaml_sets(overrides))
+        cfg = load_config(config, yaml_sets(overrides))
     except ConfigError as e:
         fail(str(e))
+    if cfg.plan.bf16:
+        from demojepa.cem import bf16_pays
+
+        if not bf16_pays("cpu"):
+            err.print("plan.bf16: this CPU has no bfloat16 kernels (AVX-512 / AMX), where autocast is ~10x slower "
+                      "than float32; the planner runs in float32", highlight=False)
+    return cfg
 
 
 def check_writable(path: Path) -> None:

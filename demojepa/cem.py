@@ -55,6 +55,21 @@ from demojepa.world_model import disagreement, energy, integrate_states
 from pipelines.actions import SHUT
 
 
+def bf16_pays(device: torch.device | str = "cpu") -> bool:
+    """Whether `plan.bf16` can speed the rollouts on `device`: a CUDA GPU with bfloat16, or a CPU whose oneDNN
+    has bfloat16 kernels (AVX-512 / AMX). Elsewhere (an AVX2-only CPU, e.g. AMD Zen 2) autocast emulates
+    bfloat16 and a plan costs ~10x its float32 time (README, CEM latency), so the planner stays in float32."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):   # a torch build without oneDNN
+        return False
+
+
 def project(actions: torch.Tensor, cfg: PlanConfig) -> torch.Tensor:
     """Actions (..., 7) moved into the planner's bounds (a new tensor)."""
     out = actions.clone()
@@ -98,6 +113,7 @@ class CEMPlanner:
         self.cfg = cfg
         self.world_model = world_model
         self.device = torch.device(device)
+        self.bf16 = cfg.bf16 and bf16_pays(self.device)   # plan.bf16 where it pays, else float32 (`bf16_pays`)
         self._previous: torch.Tensor | None = None
         std = torch.tensor(cfg.init_std, dtype=torch.float32)
         if cfg.freeze_rotation:
@@ -173,9 +189,9 @@ class CEMPlanner:
     def member_latents(self, z_t: torch.Tensor, s_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """F_wm's latents (M, B, N, D) of the frame after each whole action sequence (B, H, 7), per member of an
         ensemble (M = 1 for one world model): one batched rollout each (under bfloat16 autocast with
-        `plan.bf16`, returned in float32)."""
+        `plan.bf16` where it pays, `bf16_pays`; returned in float32)."""
         wm = self.world_model
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             if hasattr(wm, "member_rollouts"):
                 return wm.member_rollouts(z_t, s_t, actions)[:, :, -1].float()
             return wm.rollout(z_t, s_t, actions)[None, :, -1].float()

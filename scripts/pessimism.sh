@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The disagreement penalty (plan.disagreement, README "A pessimistic planner") on the recipe's data and
 # encoder: stage 0 trained with more seeds on the same held-out scenes (runs OUT/s0_seedN), then, planned
-# three ways under one CEM budget (N 64, K 8, plan.bf16) -- on the first member alone, on the members'
+# three ways under one CEM budget (N 64, K 8, float32) -- on the first member alone, on the members'
 # mean, and on their mean penalised by their disagreement (LAMBDA, default 1) --
 #   offline: `eval world-model` (CEM toward the recordings' own frames, PLAN_WINDOWS held-out windows), and
 #   closed loop: the oracle on SCENES held-out scenes per task of reach, push_button, close_drawer.
@@ -24,7 +24,9 @@ for seed in ${SEEDS:-1}; do
 done
 read -r -a M <<< "${MEMBERS:-$R/s0 $R/s0_seed1}"
 ENS=(); for m in "${M[@]:1}"; do ENS+=(--ensemble "$m"); done
-F=("${C[@]}" "${SPLIT[@]}" --set plan.state_weight=0 "${LOOP[@]}" --set plan.bf16=true)
+# float32: plan.bf16 pays only on CPUs with bfloat16 kernels and the rows must mean the same everywhere (the
+# offline rows of README's first table ran under plan.bf16 on such a CPU; delete their wm_*.json to redo them)
+F=("${C[@]}" "${SPLIT[@]}" --set plan.state_weight=0 "${LOOP[@]}")
 TAG="$(basename "${M[0]}")"
 for row in alone mean pessimist; do
     case "$row" in

@@ -261,8 +261,9 @@ def test_an_ensemble_plans_on_its_members_mean_prediction(cfg):
 
 def test_plan_bf16_rolls_out_under_autocast_close_to_float32(cfg):
     """`plan.bf16`: the planner's rollouts under bfloat16 autocast, returned in float32, within bf16's
-    precision of the float32 ones (the energies CEM ranks)."""
-    from demojepa.cem import CEMPlanner
+    precision of the float32 ones (the energies CEM ranks). The autocast is forced here: on a CPU without
+    bfloat16 kernels (`bf16_pays` False) the planner itself stays in float32."""
+    from demojepa.cem import CEMPlanner, bf16_pays
     from demojepa.config import PlanConfig
 
     torch.manual_seed(0)
@@ -272,9 +273,26 @@ def test_plan_bf16_rolls_out_under_autocast_close_to_float32(cfg):
     N = cfg.encoder.grid ** 2
     z0, s0, acts, goal = torch.randn(N, 48), torch.zeros(7), 0.02 * torch.randn(16, 2, 7), torch.randn(N, 48)
     fp32, bf16 = (CEMPlanner(PlanConfig(bf16=flag), wm) for flag in (False, True))
+    assert not fp32.bf16 and bf16.bf16 == bf16_pays("cpu")
+    bf16.bf16 = True
     with torch.no_grad():
         exact, fast = fp32.final_latents(z0, s0, acts), bf16.final_latents(z0, s0, acts)
     assert fast.dtype == torch.float32 and not torch.equal(fast, exact)
     assert (fast - exact).abs().mean() < 0.02 * exact.abs().mean()
     e32, e16 = fp32.energies(z0, s0, goal, acts), bf16.energies(z0, s0, goal, acts)
     assert torch.allclose(e16, e32, rtol=0.02)
+
+
+def test_plan_bf16_on_a_cpu_without_bf16_kernels_plans_in_float32_and_says_so(monkeypatch, capsys):
+    """Where autocast would emulate bfloat16 (~10x slower, e.g. an AVX2-only CPU), `plan.bf16` leaves the
+    planner in float32, and the CLI's config loading says so in one line (not a traceback, not silence)."""
+    import demojepa.cem as cem
+    from cli.common import model_config
+
+    monkeypatch.setattr(cem, "bf16_pays", lambda device="cpu": False)
+    cfg = model_config("tiny", ["plan.bf16=true"])
+    assert cfg.plan.bf16 and "planner runs in float32" in capsys.readouterr().err
+    assert not cem.CEMPlanner(cfg.plan, torch.nn.Identity()).bf16
+    monkeypatch.setattr(cem, "bf16_pays", lambda device="cpu": True)
+    assert cem.CEMPlanner(model_config("tiny", ["plan.bf16=true"]).plan, torch.nn.Identity()).bf16
+    assert "float32" not in capsys.readouterr().err
