@@ -128,7 +128,7 @@ def model_config(config: str, overrides: list[str]):
         from demojepa.cem import bf16_pays
 
         if not bf16_pays("cpu"):
-            err.print("plan.bf16: this CPU has no bfloat16 kernels (AVX-512 / AMX), where autocast is ~10x slower "
+            err.print("plan.bf16: this CPU has no bfloat16 kernels (AVX-512 / AMX), where autocast is ~7x slower "
                       "than float32; the planner runs in float32", highlight=False)
     return cfg
 

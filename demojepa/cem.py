@@ -58,7 +58,7 @@ from pipelines.actions import SHUT
 def bf16_pays(device: torch.device | str = "cpu") -> bool:
     """Whether `plan.bf16` can speed the rollouts on `device`: a CUDA GPU with bfloat16, or a CPU whose oneDNN
     has bfloat16 kernels (AVX-512 / AMX). Elsewhere (an AVX2-only CPU, e.g. AMD Zen 2) autocast emulates
-    bfloat16 and a plan costs ~10x its float32 time (README, CEM latency), so the planner stays in float32."""
+    bfloat16 and a plan costs ~7x its float32 time (README, a pessimistic planner), so the planner stays in float32."""
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
