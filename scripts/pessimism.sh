@@ -25,7 +25,8 @@ done
 read -r -a M <<< "${MEMBERS:-$R/s0 $R/s0_seed1}"
 ENS=(); for m in "${M[@]:1}"; do ENS+=(--ensemble "$m"); done
 # float32: plan.bf16 pays only on CPUs with bfloat16 kernels and the rows must mean the same everywhere (the
-# offline rows of README's first table ran under plan.bf16 on such a CPU; delete their wm_*.json to redo them)
+# offline rows of README's first table ran under plan.bf16, emulated on an AVX2-only CPU; delete their
+# wm_*.json to redo them in float32)
 F=("${C[@]}" "${SPLIT[@]}" --set plan.state_weight=0 "${LOOP[@]}")
 TAG="$(basename "${M[0]}")"
 for row in alone mean pessimist; do
