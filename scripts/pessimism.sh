@@ -29,11 +29,13 @@ ENS=(); for m in "${M[@]:1}"; do ENS+=(--ensemble "$m"); done
 # wm_*.json to redo them in float32)
 F=("${C[@]}" "${SPLIT[@]}" --set plan.state_weight=0 "${LOOP[@]}")
 TAG="$(basename "${M[0]}")"
+P=pessimist; [ "$LAMBDA" = 1 ] || P="pessimist_l$LAMBDA"   # the penalised rows' name (another lambda, other files)
 for row in alone mean pessimist; do
     case "$row" in
         alone) WAY=() ;; mean) WAY=("${ENS[@]}") ;; pessimist) WAY=("${ENS[@]}" --set plan.disagreement="$LAMBDA") ;;
     esac
-    save "$R/wm_${TAG}_${row}.json" $B eval world-model --checkpoint "${M[0]}" --store "$R/panda.zarr" "${WAY[@]}" "${F[@]}" \
+    name="$row"; [ "$row" = pessimist ] && name="$P"
+    save "$R/wm_${TAG}_${name}.json" $B eval world-model --checkpoint "${M[0]}" --store "$R/panda.zarr" "${WAY[@]}" "${F[@]}" \
         --plan-windows "${PLAN_WINDOWS:-64}" --json
 done
 for row in ${ROWS:-pessimist alone mean}; do
@@ -41,11 +43,12 @@ for row in ${ROWS:-pessimist alone mean}; do
         alone) WAY=() ;; mean) WAY=("${ENS[@]}") ;; pessimist) WAY=("${ENS[@]}" --set plan.disagreement="$LAMBDA") ;;
         *) echo "unknown row $row (alone, mean, pessimist)" >&2; exit 2 ;;
     esac
-    d="$R/oracle_${TAG}_${row}_n$SCENES"
+    name="$row"; [ "$row" = pessimist ] && name="$P"
+    d="$R/oracle_${TAG}_${name}_n$SCENES"
     save "$d.json" $B eval imitate --world-model "${M[0]}" --pairs "$R/pairs.zarr" -o "$d" "${WAY[@]}" "${F[@]}" \
         -m oracle -t reach -t push_button -t close_drawer -n "$SCENES" -w "$W" --json
 done
-for row in alone mean pessimist; do
+for row in alone mean "$P"; do
     f="$R/wm_${TAG}_${row}.json"
     [ -f "$f" ] && .venv/bin/python -c "import json, sys; p = json.load(open(sys.argv[1]))['planning_to_recorded_goals'];
 print(sys.argv[2], 'CEM to recorded goals: error / motion', round(p['error_over_motion'], 3))" "$f" "$row"
