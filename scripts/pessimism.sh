@@ -13,6 +13,7 @@
 #       cannot be a member: its summary says so)
 #   SEED_STEPS=3000   the trained seeds' length (default 6000, the recipe's)
 #   ROWS="pessimist alone"   closed-loop rows (default: pessimist alone mean); SCENES=3: a 9-scene screen
+#   LAMBDA=0.25   the penalty's weight (default 1); another lambda's rows are OUT/*_pessimist_l0.25*
 source "$(dirname "$0")/recipe_env.sh" "$@"
 [ -d "$R/enc" ] || { echo "$R/enc is missing: run STOP_AFTER=stage0 bash scripts/closed_loop.sh $R" >&2; exit 1; }
 LAMBDA="${LAMBDA:-1}"
