@@ -126,8 +126,11 @@ def main() -> None:
                     demojepa.layers.rope3d = fast
                 row["ms_per_action_rope_slices"] = 1e3 * slices_s
                 row["rope_speedup"] = slices_s * 1e3 / row["ms_per_action"]
-                with torch.autocast("cpu", dtype=torch.bfloat16):   # pays only where the CPU has bf16 matmuls
-                    bf16_s = median_time(lambda: planner.plan(z_t, s_t, goal, gen), args.repeats)
+                # the planner's own autocast (plan.bf16), forced on: an outer autocast would be switched off
+                # inside by the planner's `enabled=self.bf16` (pays only where the CPU has bf16 matmuls)
+                bf16 = CEMPlanner(pc, wm)
+                bf16.bf16 = True
+                bf16_s = median_time(lambda: bf16.plan(z_t, s_t, goal, gen), args.repeats)
                 row["ms_per_action_bf16_autocast"] = 1e3 * bf16_s
                 row["bf16_autocast_speedup"] = row["ms_per_action"] / (1e3 * bf16_s)
                 # the closed loop's on-policy figures: one one-sequence prediction per executed action

@@ -35,8 +35,7 @@ for row in alone mean pessimist; do
     case "$row" in
         alone) WAY=() ;; mean) WAY=("${ENS[@]}") ;; pessimist) WAY=("${ENS[@]}" --set plan.disagreement="$LAMBDA") ;;
     esac
-    name="$row"; [ "$row" = pessimist ] && name="$P"
-    save "$R/wm_${TAG}_${name}.json" $B eval world-model --checkpoint "${M[0]}" --store "$R/panda.zarr" "${WAY[@]}" "${F[@]}" \
+    save "$R/wm_${TAG}_${row/#pessimist/$P}.json" $B eval world-model --checkpoint "${M[0]}" --store "$R/panda.zarr" "${WAY[@]}" "${F[@]}" \
         --plan-windows "${PLAN_WINDOWS:-64}" --json
 done
 for row in ${ROWS:-pessimist alone mean}; do
@@ -44,8 +43,7 @@ for row in ${ROWS:-pessimist alone mean}; do
         alone) WAY=() ;; mean) WAY=("${ENS[@]}") ;; pessimist) WAY=("${ENS[@]}" --set plan.disagreement="$LAMBDA") ;;
         *) echo "unknown row $row (alone, mean, pessimist)" >&2; exit 2 ;;
     esac
-    name="$row"; [ "$row" = pessimist ] && name="$P"
-    d="$R/oracle_${TAG}_${name}_n$SCENES"
+    d="$R/oracle_${TAG}_${row/#pessimist/$P}_n$SCENES"
     save "$d.json" $B eval imitate --world-model "${M[0]}" --pairs "$R/pairs.zarr" -o "$d" "${WAY[@]}" "${F[@]}" \
         -m oracle -t reach -t push_button -t close_drawer -n "$SCENES" -w "$W" --json
 done
