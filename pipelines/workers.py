@@ -131,18 +131,22 @@ class OrderedPool:
 
     `failure(item, reason)` builds the result recorded for an item whose work raised (`reason` =
     "worker_error:<type>:<message>") or killed its worker twice ("worker_crash"). `fn` must be a
-    module-level function (picklable).
+    module-level function (picklable). With `ordered=False`, `ready()` returns every result as soon
+    as it has finished, whatever came before it: for work whose results carry their own key (an
+    evaluation's rollouts), so one slow item does not hold back the logging of the rest, and a
+    killed run loses only what was in flight.
     """
 
     def __init__(self, fn: Callable, failure: Callable[[Any, str], Any], *, workers: int = 1,
-                 ray_address: str | None = None):
-        self.fn, self.failure = fn, failure
+                 ray_address: str | None = None, ordered: bool = True):
+        self.fn, self.failure, self.ordered = fn, failure, ordered
         self.workers, self.ray_address = workers, ray_address
         self._pool = _make_executor(workers, ray_address)
         self._items: list[Any] = []
         self._inflight: dict[Future, int] = {}
         self._done: dict[int, Any] = {}
-        self._next = 0
+        self._next = 0          # ordered: the next index to return
+        self._returned = 0      # how many results ready() has returned
         self._crashes: Counter = Counter()
 
     @property
@@ -157,7 +161,7 @@ class OrderedPool:
     @property
     def pending(self) -> bool:
         """Whether submitted items have not all been returned by `ready()` yet."""
-        return self._next < len(self._items)
+        return self._returned < len(self._items)
 
     def submit(self, item: Any) -> int:
         idx = len(self._items)
@@ -167,28 +171,40 @@ class OrderedPool:
 
     def ready(self) -> list[tuple[int, Any, Any]]:
         """Wait until the next item in order has finished; return every contiguous finished
-        `(index, item, result)`, in submission order."""
-        while self._next not in self._done:
-            if not self._inflight:
-                raise RuntimeError("OrderedPool.ready() called with nothing pending")
-            finished, _ = wait(list(self._inflight), return_when=FIRST_COMPLETED)
-            broken = False
-            for fut in finished:
-                idx = self._inflight.pop(fut)
-                try:
-                    self._done[idx] = fut.result()
-                except BrokenProcessPool:
-                    broken = True
-                    self._inflight[fut] = idx  # rerun below with the rest of the in-flight work
-                except Exception as e:  # noqa: BLE001 - a failed item, not a failed run
-                    self._done[idx] = self.failure(self._items[idx], f"worker_error:{type(e).__name__}:{e}")
-            if broken:
-                self._restart()
-        out = []
-        while self._next in self._done:
-            out.append((self._next, self._items[self._next], self._done.pop(self._next)))
-            self._next += 1
-        return out
+        `(index, item, result)`, in submission order. Unordered: wait until any item has finished;
+        return every finished one (by index)."""
+        if self.ordered:
+            while self._next not in self._done:
+                self._collect()
+            idx = []
+            while self._next in self._done:
+                idx.append(self._next)
+                self._next += 1
+        else:
+            while not self._done:
+                self._collect()
+            idx = sorted(self._done)
+        self._returned += len(idx)
+        return [(i, self._items[i], self._done.pop(i)) for i in idx]
+
+    def _collect(self) -> None:
+        """Wait for at least one in-flight item to finish and record its result (a failure for an
+        exception; a broken pool is restarted and its in-flight items rerun)."""
+        if not self._inflight:
+            raise RuntimeError("OrderedPool.ready() called with nothing pending")
+        finished, _ = wait(list(self._inflight), return_when=FIRST_COMPLETED)
+        broken = False
+        for fut in finished:
+            idx = self._inflight.pop(fut)
+            try:
+                self._done[idx] = fut.result()
+            except BrokenProcessPool:
+                broken = True
+                self._inflight[fut] = idx  # rerun below with the rest of the in-flight work
+            except Exception as e:  # noqa: BLE001 - a failed item, not a failed run
+                self._done[idx] = self.failure(self._items[idx], f"worker_error:{type(e).__name__}:{e}")
+        if broken:
+            self._restart()
 
     def _restart(self) -> None:
         """A worker died: start a fresh pool and rerun its in-flight items (twice = failure)."""

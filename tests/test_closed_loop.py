@@ -205,6 +205,26 @@ def test_the_disagreement_error_correlation_ranks_the_steps_of_every_rollout():
     assert corr(rollouts(lambda e: 0.5)) is None
 
 
+def test_a_failure_that_waited_on_one_goal_short_of_the_last_is_stalled():
+    """`stalled`: 20+ final steps on one goal before the demo's last (source_length - 1 - delta); a failure
+    that walked to the last goal, one that moved on late, a success or a goal-less method is not."""
+    from demojepa.config import SplitConfig
+    from demojepa.evaluate.report import markdown_table, stalled, summarise
+
+    def rollout(goals, success=False, method="oracle"):
+        return {"method": method, "task": "reach", "pair": 0, "success": success, "reason": "step_limit",
+                "source_length": 12, "delta": 2, "final_index": goals[-1], "log": [{"i": i} for i in goals]}
+    assert stalled(rollout([0] * 5 + [3] * 20))
+    assert not stalled(rollout([0] * 5 + [3] * 19))                 # moved on 19 steps ago
+    assert not stalled(rollout([0] * 5 + [9] * 30))                 # waiting on the last goal: not short of it
+    assert not stalled(rollout([3] * 30, success=True)) and not stalled(rollout([3] * 30, method="random"))
+    assert not stalled({**rollout([3] * 30), "log": []})
+    rs = [rollout([0] * 5 + [3] * 20), rollout([9] * 30), rollout([3] * 30, success=True)]
+    summary = summarise(rs, ["oracle"], SplitConfig(stage1_tasks=("reach",), stage2_tasks=("reach",)))
+    assert (summary["per_method"]["oracle"]["failures"], summary["per_method"]["oracle"]["stalled_failures"]) == (2, 1)
+    assert "| failures stalled on a goal short of the last (20+ steps) | 1 of 2 |" in markdown_table(summary, ["oracle"])
+
+
 def test_epsilon_on_the_wrong_scale_is_refused_and_a_calibrated_one_is_per_demo():
     from demojepa.imitate import ImitationError, check_epsilon, demo_epsilon, demo_motion
 
@@ -342,3 +362,21 @@ def test_merge_puts_evaluations_of_the_same_scenes_in_one_table_and_refuses_othe
     with pytest.raises(ImitationError, match="no finished rollout"):
         (tmp_path / "empty").mkdir()
         merge_evaluations([a, str(tmp_path / "empty")], tmp_path / "x")
+
+
+def test_a_torn_rollout_log_is_cut_before_the_next_record(tmp_path):
+    """A run killed mid-write leaves a torn last line; the next run cuts it off before appending, so
+    its first record is not glued to the torn one (and lost to every later resume)."""
+    import json
+
+    from demojepa.evaluate.imitation import _drop_torn_tail, _read_done
+
+    log = tmp_path / "rollouts.jsonl"
+    row = {"method": "oracle", "task": "reach", "success": True}
+    log.write_text("".join(json.dumps({**row, "pair": p}) + "\n" for p in (0, 1)) + '{"method": "ora')
+    _drop_torn_tail(log)
+    with open(log, "a") as f:
+        f.write(json.dumps({**row, "pair": 2}) + "\n")
+    assert sorted(_read_done(log)) == ["oracle/0", "oracle/1", "oracle/2"]
+    _drop_torn_tail(log)                                   # a whole log is left as it is
+    assert len(log.read_text().splitlines()) == 3

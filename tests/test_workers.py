@@ -89,3 +89,25 @@ def test_a_run_recorded_before_a_config_field_existed_still_resumes():
     assert _config_diff(old, now) and not _config_diff(with_new_defaults(old), now)
     changed = {**now, "plan": {**now["plan"], "samples": 7}}
     assert _config_diff(with_new_defaults(changed), now) == [f"plan.samples: 7 -> {now['plan']['samples']}"]
+
+
+def test_an_unordered_pool_returns_each_result_as_it_finishes():
+    """Results that carry their own key (an evaluation's rollouts) come back as they finish: a slow
+    first item holds none of the later ones back, as it does in submission order."""
+    from pipelines.workers import OrderedPool
+
+    for ordered in (True, False):
+        pool = OrderedPool(time.sleep, lambda item, why: None, workers=2, ordered=ordered)
+        try:
+            for s in (2.0, 0.01, 0.01):
+                pool.submit(s)
+            first = [i for i, _, _ in pool.ready()]
+            rest = []
+            while pool.pending:
+                rest += [i for i, _, _ in pool.ready()]
+        finally:
+            pool.close()
+        if ordered:
+            assert first == [0, 1, 2] and rest == []
+        else:
+            assert first[0] == 1 and 0 not in first and sorted(first + rest) == [0, 1, 2]

@@ -271,6 +271,17 @@ def _identity(ctx: Context, delta: int) -> dict:
             "delta": delta, "seed": ctx.seed}
 
 
+def _drop_torn_tail(path: Path) -> None:
+    """Cut a torn last line (a run killed mid-write) off the rollout log, so the next record appended
+    starts a line of its own instead of being lost glued to the torn one."""
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    data = path.read_bytes()
+    if not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+
+
 def _read_done(path: Path) -> dict[str, dict]:
     """Finished rollouts by key; a torn last line (a killed run) is ignored."""
     done = {}
@@ -338,10 +349,12 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
         else:
             run_file.write_text(json.dumps(ident, indent=2))
         log_path = out / "rollouts.jsonl"
+        _drop_torn_tail(log_path)
         done = _read_done(log_path)
         todo = [j for j in jobs if j.key not in done]
         results = {j.key: done[j.key] for j in jobs if j.key in done}
-        pool = OrderedPool(run_job, _failed, workers=min(workers, max(1, len(todo))))
+        # logged as each rollout finishes (records carry their key): a slow rollout holds none back
+        pool = OrderedPool(run_job, _failed, workers=min(workers, max(1, len(todo))), ordered=False)
         state = {"done": len(results), "total": len(jobs), "success": sum(r["success"] for r in results.values())}
         if progress:
             progress(dict(state))
@@ -364,7 +377,7 @@ def eval_imitation(world_model: str, pairs: str, out: str | Path, cfg: DemoJepaC
             pool.close()
         # the report covers the directory: every finished rollout (same settings, by run.json), also
         # those of earlier invocations with other tasks or methods, which it would otherwise overwrite
-        every = list({**done, **results}.values())
+        every = sorted({**done, **results}.values(), key=lambda r: (r["method"], r["task"], int(r["pair"])))
         reported = methods + [m for m in dict.fromkeys(r["method"] for r in every) if m not in methods]
         summary = summarise(every, reported, split)
         summary.update({"world_model": str(world_model), "ensemble": list(ctx.ensemble), "predictor": predictor,

@@ -46,7 +46,9 @@ def summarise(records: list[dict], methods: list[str], split: SplitConfig) -> di
                       # F_wm's next-frame error / copy-last's on the visited states (demojepa.imitate.onpolicy)
                       "onpolicy_copy_last_ratio": _mean([r.get("onpolicy_copy_last_ratio") for r in rs]),
                       "progress_realised_over_promised": realised_over_promised(rs),
-                      "disagreement_error_correlation": disagreement_error_correlation(rs)}
+                      "disagreement_error_correlation": disagreement_error_correlation(rs),
+                      "failures": sum(not r["success"] for r in rs),
+                      "stalled_failures": sum(stalled(r) for r in rs)}
                   for m in methods if (rs := [r for r in records if r["method"] == m])}
     if "oracle" in methods and "random" in methods:
         sanity["oracle_minus_random_per_task"] = {
@@ -82,6 +84,21 @@ def disagreement_error_correlation(rs: list[dict]) -> float | None:
     if np.ptp(spread) == 0 or np.ptp(error) == 0:    # a constant column ranks nothing
         return None
     return float(spearmanr(spread, error).statistic)   # tied values share their mean rank
+
+
+STALL_STEPS = 20   # steps on one goal that make a failure "stalled"
+
+
+def stalled(r: dict) -> bool:
+    """A failure that waited on a goal it never reached: its last `STALL_STEPS` steps or more planned
+    toward one goal short of the demo's last (the loop's commonest failure; `imitate.patience` passes
+    such a goal). False for a success, a method without goals, or a record without its step log."""
+    log = r.get("log") or []
+    if r["success"] or not _follows_goals(r) or not log or not r.get("source_length"):
+        return False
+    last = log[-1]["i"]
+    held = next((k for k, step in enumerate(reversed(log)) if step["i"] != last), len(log))
+    return last < r["source_length"] - 1 - r["delta"] and held >= STALL_STEPS
 
 
 def _follows_goals(r: dict) -> bool:
@@ -176,6 +193,10 @@ def markdown_table(summary: dict, methods: list[str]) -> str:
         cells = [per.get(m, {}).get(key) for m in methods]
         if always or any(c is not None for c in cells):
             lines.append(f"| | {label} | " + " | ".join("-" if c is None else f"{c:.2f}" for c in cells) + " |")
+    if any(per.get(m, {}).get("stalled_failures") for m in methods):
+        lines.append(f"| | failures stalled on a goal short of the last ({STALL_STEPS}+ steps) | " + " | ".join(
+            f"{per[m]['stalled_failures']} of {per[m]['failures']}" if "failures" in per.get(m, {}) else "-"
+            for m in methods) + " |")
     lines += ["", "Success rate (successes / rollouts) [Wilson 95 % interval]; suite averages are means of "
               "the per-task rates.", "",
               "Tracking of the paired target recording (`evaluate.tracking`), median over rollouts: the tool "
