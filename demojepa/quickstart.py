@@ -141,11 +141,13 @@ def _training(out_dir: Path, store: str, pairs: str, progress: Progress) -> dict
 
 def _imitation(out_dir: Path, pairs: str, workers: int, progress: Progress) -> dict:
     """Closed-loop imitation of the held-out scenes' source videos by the Panda with the stage-2
-    models (`tiny` plan / imitate settings, step limit 1.5 x the demo), with the random-action floor."""
+    models (`tiny` plan / imitate settings, step limit 1 x the demo: enough to walk it once; the smoke
+    run's models reach no goal, so every rollout runs to the limit, and at 1.5 x this step took 440 of
+    the quick start's 1007 s on an AVX2-only 2-core EPYC), with the random-action floor."""
     from demojepa.config import load_config
     from demojepa.evaluate.imitation import eval_imitation
 
-    cfg = load_config("tiny", {"imitate.max_steps_factor": 1.5})
+    cfg = load_config("tiny", {"imitate.max_steps_factor": 1.0})
     s2 = str(out_dir / "stage2")
     return eval_imitation(s2, pairs, out_dir / "imitate", cfg, methods=["demojepa", "naive", "oracle", "random"],
                           episodes=1, workers=workers, predictor=s2, videos=1,
