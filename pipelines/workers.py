@@ -2,7 +2,8 @@
 
 Data stages (generation, retargeting) send one scene at a time to a worker and commit the results
 from a single writing process *in submission order*, so a store's content does not depend on the
-number of workers or on which worker finished first. `OrderedPool` hides the executor:
+number of workers or on which worker finished first (work whose results carry their own key, an
+evaluation's rollouts, may take them as they finish: `ordered=False`). `OrderedPool` hides the executor:
 
 * `workers <= 1`: run in this process (easy to debug, no pickling);
 * `workers > 1`: a `spawn` process pool (each worker keeps its own scene cache);
