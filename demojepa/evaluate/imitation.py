@@ -9,8 +9,8 @@ Suites follow the predictor's task split (`SplitConfig.suite`): grounding (stage
 bridging (stage I only), zero-shot (neither). Suite averages are means of the per-task success rates
 (the shape of the paper's Tables 2 and 4).
 
-Outputs in `out/`: `rollouts.jsonl` (one line per finished rollout; a rerun skips the rollouts it
-holds, so an interrupted run resumes without duplicates), `results.{md,csv,json}` (every rollout
+Outputs in `out/`: `rollouts.jsonl` (one line per finished rollout, written as each finishes; a rerun
+skips the rollouts it holds, so an interrupted run resumes without duplicates), `results.{md,csv,json}` (every rollout
 the directory holds, also those of earlier invocations with other tasks or methods), `success.png`
 (bar plot), `videos/<method>/<task>_pair<k>.mp4` (source goal frame | target execution) and
 `run.json` (what the results depend on; a rerun with other settings is refused, naming them).
@@ -276,10 +276,11 @@ def _drop_torn_tail(path: Path) -> None:
     starts a line of its own instead of being lost glued to the torn one."""
     if not path.exists() or path.stat().st_size == 0:
         return
-    data = path.read_bytes()
-    if not data.endswith(b"\n"):
-        with open(path, "r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
+    with open(path, "r+b") as f:
+        f.seek(-1, os.SEEK_END)
+        if f.read(1) != b"\n":                    # torn (rare): only then read the log to find its last line
+            f.seek(0)
+            f.truncate(f.read().rfind(b"\n") + 1)
 
 
 def _read_done(path: Path) -> dict[str, dict]:
