@@ -259,13 +259,14 @@ class PlanConfig(_Strict):
 
 
 class ImitateConfig(_Strict):
-    """The closed loop of Algorithm 3: plan toward the goal of the source pair (o^s_i, o^s_{i+Delta}),
-    execute the first action for one recorded-frame period, and advance i only when
-    d(z^t_next, goal) < epsilon (adaptive goal updating). Delta is the predictor's `stage1.n`."""
+    """The closed loop of Algorithm 3: plan toward the goal of the source pair (o^s_i, o^s_{i+Delta}) (Delta: the
+    predictor's `stage1.n`; with `lookahead` L, of source index min(i + L, N - 1 - Delta)), execute the first action for
+    one recorded-frame period, and pass every goal up to the planned one with d(z^t_next, goal) < epsilon (advance i)."""
 
     epsilon: float = 0.06           # on the planner's distance `plan.distance` (README: calibration)
     epsilon_scale: float = 0.0      # > 0: epsilon = this x the source demo's median latent motion per frame
     patience: int = 0               # advance anyway after this many steps on one goal (0 = never: the paper)
+    lookahead: int = 0              # plan to the goal L source frames past i, pass any goal up to it within epsilon (0: the paper)
     max_steps_factor: float = 2.0   # step limit = factor x source demo length
     max_steps: int = 0              # absolute step limit (0 = use the factor)
     grip_threshold: float = 0.3     # a planned dgripper above +t closes the gripper, below -t opens it
@@ -276,10 +277,9 @@ class ImitateConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self):
-        if (min(self.epsilon, self.max_steps_factor, self.max_lead) <= 0 or min(self.patience, self.max_steps) < 0
-                or self.epsilon_scale < 0 or not 0 < self.grip_threshold < 1):
-            raise ValueError("need epsilon, max_steps_factor, max_lead > 0; patience, max_steps, epsilon_scale >= 0 "
-                             "(epsilon_scale 0: use epsilon); grip_threshold in (0, 1)")
+        if (min(self.epsilon, self.max_steps_factor, self.max_lead) <= 0 or not 0 < self.grip_threshold < 1
+                or min(self.patience, self.max_steps, self.lookahead, self.epsilon_scale) < 0):
+            raise ValueError("need epsilon, max_steps_factor, max_lead > 0; patience, max_steps, lookahead, epsilon_scale >= 0; grip_threshold in (0, 1)")
         return self
 
 

@@ -10,7 +10,10 @@ scene. With `i = 0` and `z^t = LN(E(o^t))`:
         D = d(z^t_next, goal);  advance i when D < epsilon
         stop early when the task's own success check holds
     (with `hold_last`, at the demo's end the loop keeps planning to the last goal until the task
-    succeeds or the step limit: the paper's deploy code)
+    succeeds or the step limit: the paper's deploy code; with `lookahead` L > 0 the goal planned toward
+    is the one at source index q = min(i + L, N - 1 - Delta), and i passes every goal j in [i, q] that
+    z^t_next is within epsilon of: i = 1 + the furthest such j -- the goal stays L frames ahead of the
+    arm's progress instead of one, where the energy's differences between actions are larger)
 
 Methods (the registry `METHODS`; `register_method` adds one) pair a goal source with an actor.
 Goal sources: `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
@@ -378,6 +381,15 @@ def demo_epsilon(z_s: torch.Tensor, cfg: ImitateConfig, distance: str,
     return (cfg.epsilon_scale * motion if cfg.epsilon_scale > 0 else cfg.epsilon), motion
 
 
+def _furthest_reached(goals: GoalSource, z_next: torch.Tensor, i: int, q: int, D: float, epsilon: float, d) -> int:
+    """The walk index after a step: 1 + the furthest source index j in [i, q] whose goal z_next is within
+    `epsilon` of (q: the goal planned toward, at distance D), or i when none is."""
+    for j in range(q, i - 1, -1):
+        if (D if j == q else d(z_next, goals.goal(j, z_next))) < epsilon:
+            return j + 1
+    return i
+
+
 def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource, actor,
             source_length: int, delta: int, cfg: ImitateConfig, seed: int = 0,
             on_step: Callable[[StepLog], None] | None = None, epsilon: float | None = None) -> Rollout:
@@ -390,17 +402,22 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
     epsilon = cfg.epsilon if epsilon is None else epsilon
     gen = torch.Generator().manual_seed(seed)
     out = Rollout(False, "step_limit", source_length=source_length, delta=delta)
+    last = source_length - 1 - delta
+
+    def ahead(i: int) -> int:                # the source index whose goal is planned toward
+        return min(i + cfg.lookahead, last)
+
     t0 = time.perf_counter()
     actor.reset()
     try:
         rgb, s = arm.observe()
         out.frames.append(rgb)
-        out.shown.append(delta)
+        out.shown.append(ahead(0) + delta)
         if arm.success():
             raise ImitationError("the task is already solved at the start of this scene")
         z = encode(rgb)
         i, waited = 0, 0
-        goal = goals.goal(i, z)
+        goal = goals.goal(ahead(i), z)
         predict = getattr(actor, "predict_members", None)      # a world-model actor: on-policy model figures
 
         def d(a: torch.Tensor, b: torch.Tensor) -> float:   # the planner's distance (an actor with goals has one)
@@ -421,16 +438,19 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
                                                                                   actor.view_weights))
                                                if len(members) > 1 else None}
             waited += 1
-            advanced = D is not None and (D < epsilon or (cfg.patience > 0 and waited >= cfg.patience))
+            passed = i if D is None else _furthest_reached(goals, z_next, i, ahead(i), D, epsilon, d)
+            if D is not None and passed == i and cfg.patience > 0 and waited >= cfg.patience:
+                passed = i + 1                 # patience: past the goal at i, reached or not
+            advanced = passed > i
             if advanced:
-                i, waited = i + 1, 0
-            walked = i + delta > source_length - 1      # the last goal was reached: the demo is walked through
+                i, waited = passed, 0
+            walked = i > last                          # the last goal was reached: the demo is walked through
             if walked and cfg.hold_last:
-                i = source_length - 1 - delta          # keep planning to the last goal
+                i = last                               # keep planning to the last goal
             entry = StepLog(k, i, D, plan.energies, action.tolist(), advanced, np.asarray(s, float).tolist(), **model)
             out.log.append(entry)
             out.frames.append(rgb)
-            out.shown.append(min(i + delta, source_length - 1))
+            out.shown.append(ahead(i) + delta)
             out.steps = k + 1
             out.final_index = max(out.final_index, source_length - delta if walked else i)
             if on_step:
@@ -442,7 +462,7 @@ def imitate(arm, encode: Callable[[np.ndarray], torch.Tensor], goals: GoalSource
                 out.reason = "demo_end"
                 break
             if advanced:
-                goal = goals.goal(i, z_next)
+                goal = goals.goal(ahead(i), z_next)
             z = z_next
     except ImitationError:
         raise

@@ -209,6 +209,24 @@ def test_goal_advances_exactly_when_the_distance_is_below_epsilon():
     assert [s.advanced for s in patient.log][:6] == [False, False, True, False, False, True]
 
 
+def test_lookahead_plans_past_the_next_goal_and_passes_every_goal_reached():
+    """With `imitate.lookahead` 2 the plan aims at the goal 2 source frames past i (0.06 away at the start,
+    against 0.02): the first action is twice as large (0.05 m is the bound), a step may pass several goals at
+    once, and the demo is walked in about half the steps -- with a slow arm too."""
+    for gain, steps in ((1.0, (7, 4)), (1 / 3, (28, 13))):
+        near, far = (_loop(gain, ImitateConfig(epsilon=0.005, max_steps=40, lookahead=L)) for L in (0, 2))
+        assert (near.steps, far.steps) == steps and near.reason == far.reason == "demo_end"
+        assert far.log[0].action[0] > 1.8 * near.log[0].action[0]
+        assert max(b.i - a.i for a, b in zip(far.log, far.log[1:])) >= 2
+        assert far.final_index == 7
+    r = _loop(1.0, ImitateConfig(epsilon=0.005, max_steps=40, lookahead=2))
+    assert [s.i for s in r.log] == [2, 2, 5, 7] and r.shown == [3, 5, 5, 7, 7]   # the goal's source frame, capped
+    stuck = _loop(0.0, ImitateConfig(epsilon=0.005, max_steps=10, lookahead=2))   # a goal never reached stays
+    assert stuck.final_index == 0 and stuck.steps == 10
+    with pytest.raises(ValueError, match="lookahead"):
+        ImitateConfig(lookahead=-1)
+
+
 def test_the_loop_measures_its_world_model_on_the_states_it_visits():
     """An exact world model predicts the frames the arm then shows (on-policy ratio 0); against an arm
     that moves a third of each action it promised the whole action (model error 2/3 of it, copying
