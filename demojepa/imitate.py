@@ -13,7 +13,8 @@ scene. With `i = 0` and `z^t = LN(E(o^t))`:
     succeeds or the step limit: the paper's deploy code; with `lookahead` L > 0 the goal planned toward
     is the one at source index q = min(i + L, N - 1 - Delta), and i passes every goal j in [i, q] that
     z^t_next is within epsilon of: i = 1 + the furthest such j -- the goal stays L frames ahead of the
-    arm's progress instead of one, where the energy's differences between actions are larger)
+    arm's progress instead of one; measured at L 2 and 4, no gain over the paper's loop: README
+    "Ablation: lookahead")
 
 Methods (the registry `METHODS`; `register_method` adds one) pair a goal source with an actor.
 Goal sources: `demojepa` = the Dreamer Predictor `P(z^t, z^s_i, z^s_{i+Delta})`;
