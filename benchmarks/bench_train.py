@@ -6,7 +6,9 @@ Times, on the given store (or a freshly generated 3-task Panda store when --stor
 - encoder pretraining (V-JEPA) samples/s, and its data loader alone (clips from RAM and straight from
   Zarr): the ratio loader / training must be >> 1 (the loader is not the bottleneck);
 - stage-0 world-model training samples/s (cached latents) and the loader alone; encoding throughput
-  (frames/s through the frozen encoder, the cost that caching pays once);
+  (frames/s through the frozen encoder, the cost that caching pays once); the losses' forward and
+  backward at each rollout length against re-running the forward on the growing sequence (the
+  definition they equal, test_world_model);
 - planner rollouts: action sequences evaluated per second at horizon 1 and 3 for a batch of
   `--sequences` sequences (`WorldModel.rollout`, key/value-cached), horizon-3 cost relative to
   horizon 1, and the speed-up over re-running the frame-causal forward on the growing sequence.
@@ -117,6 +119,34 @@ def main() -> None:
     out["stage0"] = {"train_samples_per_s": wm_train, "loader_samples_per_s": wm_loader,
                      "loader_over_train": wm_loader / wm_train, "encode_frames_per_s": encode_fps,
                      "loader_frames_samples_per_s": wm_loader_frames}
+
+    # the rollout loss: `WorldModel.losses` (frame 0 shared with teacher forcing, then one cached frame
+    # per step) against the definition it equals, the forward re-run on the growing sequence
+    T = cfg.stage0.frames
+    hb = h[:B0 * T].view(B0, T, *h.shape[1:])
+    sb, ab = (torch.from_numpy(src.all_rows(k)[:B0 * T]).float().view(B0, T, -1) for k in ("state", "action"))
+
+    def recompute_losses(R):
+        tf = wm(hb[:, :T - 1], sb[:, :T - 1], ab[:, :T - 1])
+        seq = hb[:, :1]
+        for n in range(R):
+            seq = torch.cat([seq, wm(seq, sb[:, :n + 1], ab[:, :n + 1])[:, -1:]], dim=1)
+        return (tf - hb[:, 1:]).abs().mean() + (seq[:, 1:] - hb[:, 1:R + 1]).abs().mean()
+
+    def step_rate(fn, reps=5):
+        fn().backward()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn().backward()
+        return reps * B0 / (time.perf_counter() - t0)
+
+    wm.train()
+    for R in range(2, T):
+        cached = step_rate(lambda: sum(wm.losses(hb, sb, ab, R).values()))
+        base = step_rate(lambda: recompute_losses(R))
+        out["stage0"][f"rollout{R}_loss_samples_per_s"] = cached
+        out["stage0"][f"rollout{R}_loss_recompute_samples_per_s"] = base
+        out["stage0"][f"rollout{R}_loss_speedup"] = cached / base
 
     # planner rollouts
     wm.eval()

@@ -174,16 +174,18 @@ class WorldModel(nn.Module):
             x = z + x
         return F.layer_norm(x, (x.shape[-1],))
 
-    def forward(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor,
+                caches: list[dict] | None = None) -> torch.Tensor:
         """z (B, T, N, D) layer-normed latents of frames 0..T-1, s (B, T, 7), a (B, T, 7)
-        -> (B, T, N, D): the prediction of frames 1..T, layer-normed."""
+        -> (B, T, N, D): the prediction of frames 1..T, layer-normed. `caches` (one empty dict per
+        block) are filled with the keys and values of all T frames, for `step` to continue from."""
         B, T, N, _ = z.shape
         x = self._tokens(z, s, a).flatten(1, 2)
         per = COND_TOKENS + N
         pos = self._positions(T, z.device)
         mask = frame_causal_mask(T, per, device=z.device)
-        for blk in self.predictor_blocks:
-            x = blk(x, pos, mask)
+        for blk, cache in zip(self.predictor_blocks, caches or [None] * len(self.predictor_blocks)):
+            x = blk(x, pos, mask, cache)
         return self._readout(x.view(B, T, per, -1)[:, :, COND_TOKENS:], z)
 
     def step(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor, t: int, caches: list[dict]) -> torch.Tensor:
@@ -203,16 +205,25 @@ class WorldModel(nn.Module):
         """Teacher-forcing and rollout losses on a window. h (B, T, N, D) layer-normed target
         latents, s, a (B, T, 7). Teacher forcing predicts frames 1..T-1 from the true frames
         0..T-2; the rollout starts at frame 0 and feeds its own predictions for `rollout_steps` steps
-        (recorded states and actions, as V-JEPA 2-AC). `kind`, `view_weights`: see `latent_loss`."""
+        (recorded states and actions, as V-JEPA 2-AC). `kind`, `view_weights`: see `latent_loss`.
+
+        The rollout shares the teacher-forced pass's frame 0 (the same true frame, and frame-causal
+        attention makes its keys and values the same) and then runs one frame per step (`step`, key /
+        value caches): `rollout_steps` R costs R - 1 frames of tokens on top of teacher forcing,
+        not R (R + 1) / 2 - 1; loss and gradients are those of re-running `forward` on the growing
+        sequence (test_world_model)."""
         T = h.shape[1]
-        z_tf = self(h[:, :T - 1], s[:, :T - 1], a[:, :T - 1])
+        caches = [{} for _ in self.predictor_blocks] if rollout_steps > 1 else None
+        z_tf = self(h[:, :T - 1], s[:, :T - 1], a[:, :T - 1], caches)
         out = {"tf": latent_loss(z_tf, h[:, 1:], kind, beta, view_weights)}
         if rollout_steps > 1:
-            seq = torch.cat([h[:, :1], z_tf[:, :1]], dim=1)
+            per = COND_TOKENS + h.shape[2]
+            for cache in caches:                  # keep frame 0's keys and values only
+                cache["k"], cache["v"] = cache["k"][:, :, :per], cache["v"][:, :, :per]
+            preds = [z_tf[:, 0]]
             for n in range(1, rollout_steps):
-                nxt = self(seq, s[:, :n + 1], a[:, :n + 1])[:, -1:]
-                seq = torch.cat([seq, nxt], dim=1)
-            out["rollout"] = latent_loss(seq[:, 1:], h[:, 1:rollout_steps + 1], kind, beta, view_weights)
+                preds.append(self.step(preds[-1], s[:, n], a[:, n], n, caches))
+            out["rollout"] = latent_loss(torch.stack(preds, 1), h[:, 1:rollout_steps + 1], kind, beta, view_weights)
         return out
 
     def probe_loss(self, h: torch.Tensor, s: torch.Tensor) -> torch.Tensor:

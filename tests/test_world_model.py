@@ -209,6 +209,35 @@ def test_view_weights_weigh_each_views_share_of_the_latent_losses(cfg):
     assert out.grad[..., 48:].abs().max() == 0 and out.grad[..., :48].abs().max() > 0
 
 
+def test_rollout_loss_on_cached_frames_equals_rerunning_the_forward(cfg):
+    """`losses` continues the rollout from the teacher-forced pass's frame 0 with key / value caches,
+    one frame per step: its loss and every parameter's gradient are those of the definition, the
+    frame-causal forward re-run on the growing sequence of its own predictions."""
+    torch.manual_seed(0)
+    wm = WorldModel(cfg.world_model, cfg.encoder)
+    for p in wm.parameters():
+        torch.nn.init.normal_(p, std=0.3)    # weights that make the context matter
+    N, D = cfg.encoder.grid ** 2, cfg.encoder.latent_dim
+    h = torch.nn.functional.layer_norm(torch.randn(3, 4, N, D), (D,))
+    s, a = torch.rand(3, 4, 7), 0.01 * torch.randn(3, 4, 7)
+    for R in (2, 3):
+        parts = wm.losses(h, s, a, R)
+        wm.zero_grad()
+        (parts["tf"] + parts["rollout"]).backward()
+        cached = {n: p.grad.clone() for n, p in wm.named_parameters() if p.grad is not None}
+        seq = h[:, :1]
+        for n in range(R):
+            seq = torch.cat([seq, wm(seq, s[:, :n + 1], a[:, :n + 1])[:, -1:]], dim=1)
+        tf = latent_loss(wm(h[:, :3], s[:, :3], a[:, :3]), h[:, 1:], "l1")
+        rollout = latent_loss(seq[:, 1:], h[:, 1:R + 1], "l1")
+        assert torch.allclose(parts["tf"], tf, atol=1e-6) and torch.allclose(parts["rollout"], rollout, atol=1e-6)
+        wm.zero_grad()
+        (tf + rollout).backward()
+        grads = {n: p.grad for n, p in wm.named_parameters() if p.grad is not None}
+        assert cached.keys() == grads.keys() and all(torch.allclose(cached[n], g, atol=1e-5, rtol=1e-4) for n, g in grads.items())
+        assert sum(p.grad.abs().sum() for p in wm.parameters() if p.grad is not None) > 0
+
+
 def test_rope3d_rotates_each_axis_pair_by_its_position():
     """rope3d against the rotation written out pair by pair: channels (2j, 2j + 1) of axis block i
     turn by pos_i * 10000^(-j / (d / 2)); leftover channels pass through; norms are kept, and the
