@@ -71,6 +71,23 @@ def train_rate(objective, ds, batch: int, steps: int) -> float:
     return steps * batch / (time.perf_counter() - t0)
 
 
+def per_second(fn, items: int, reps: int) -> float:
+    """`items` x calls per second of `fn` over `reps` calls, after one warm-up call."""
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return reps * items / (time.perf_counter() - t0)
+
+
+def regrown(wm, seq, states, acts, H: int):
+    """The definition the key/value-cached paths equal (the losses' rollout, the planner's): the
+    frame-causal forward re-run on the growing sequence `seq` (B, 1, N, D) for H frames -> (B, H, N, D)."""
+    for k in range(H):
+        seq = torch.cat([seq, wm(seq, states[:, :k + 1], acts[:, :k + 1])[:, -1:]], dim=1)
+    return seq[:, 1:]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--store", default=None)
@@ -128,22 +145,12 @@ def main() -> None:
 
     def recompute_losses(R):
         tf = wm(hb[:, :T - 1], sb[:, :T - 1], ab[:, :T - 1])
-        seq = hb[:, :1]
-        for n in range(R):
-            seq = torch.cat([seq, wm(seq, sb[:, :n + 1], ab[:, :n + 1])[:, -1:]], dim=1)
-        return (tf - hb[:, 1:]).abs().mean() + (seq[:, 1:] - hb[:, 1:R + 1]).abs().mean()
-
-    def step_rate(fn, reps=5):
-        fn().backward()
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            fn().backward()
-        return reps * B0 / (time.perf_counter() - t0)
+        return (tf - hb[:, 1:]).abs().mean() + (regrown(wm, hb[:, :1], sb, ab, R) - hb[:, 1:R + 1]).abs().mean()
 
     wm.train()
     for R in range(2, T):
-        cached = step_rate(lambda: sum(wm.losses(hb, sb, ab, R).values()))
-        base = step_rate(lambda: recompute_losses(R))
+        cached = per_second(lambda: sum(wm.losses(hb, sb, ab, R).values()).backward(), B0, 5)
+        base = per_second(lambda: recompute_losses(R).backward(), B0, 5)
         out["stage0"][f"rollout{R}_loss_samples_per_s"] = cached
         out["stage0"][f"rollout{R}_loss_recompute_samples_per_s"] = base
         out["stage0"][f"rollout{R}_loss_speedup"] = cached / base
@@ -151,27 +158,17 @@ def main() -> None:
     # planner rollouts
     wm.eval()
     z0, s0 = h[0], torch.from_numpy(src.all_rows("state")[0]).float()
-    def recompute(acts):  # baseline: the frame-causal forward re-run on the growing sequence, no cache
+    def recompute(acts):  # baseline: no cache
         B, H, _ = acts.shape
         states = torch.cat([s0.expand(B, 1, 7), integrate_states(s0.expand(B, 7), acts[:, :-1])], dim=1)
-        seq = z0.expand(B, 1, -1, -1)
-        for k in range(H):
-            seq = torch.cat([seq, wm(seq, states[:, :k + 1], acts[:, :k + 1])[:, -1:]], dim=1)
-        return seq[:, 1:]
-
-    def rate(fn, acts, reps=3):
-        fn(acts)
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            fn(acts)
-        return reps * len(acts) / (time.perf_counter() - t0)
+        return regrown(wm, z0.expand(B, 1, -1, -1), states, acts, H)
 
     rates, base = {}, {}
     with torch.inference_mode():
         for H in (1, 3):
             acts = 0.01 * torch.randn(args.sequences, H, 7)
-            rates[H] = rate(lambda a: wm.rollout(z0, s0, a), acts)
-            base[H] = rate(recompute, acts)
+            rates[H] = per_second(lambda: wm.rollout(z0, s0, acts), len(acts), 3)
+            base[H] = per_second(lambda: recompute(acts), len(acts), 3)
     out["rollout"] = {"sequences": args.sequences, "h1_sequences_per_s": rates[1], "h3_sequences_per_s": rates[3],
                       "h3_cost_over_h1": rates[1] / rates[3],
                       "h3_recompute_sequences_per_s": base[3], "h3_cache_speedup": rates[3] / base[3]}

@@ -14,7 +14,7 @@ import json
 
 import numpy as np
 
-from demojepa.evaluate.report import stalled
+from demojepa.evaluate.report import _follows_goals, stalled
 from demojepa.imitate import matched_target_frame
 from pipelines.pairs import open_pairs
 
@@ -28,7 +28,7 @@ out = {}
 for path in args.rollouts:
     gaps = {"success": [], "stalled": [], "walked_on": []}
     for r in map(json.loads, open(path)):
-        if not r.get("follows_goals", r["method"] != "random") or not r.get("log"):
+        if not _follows_goals(r) or not r.get("log"):
             continue
         pair = pairs.pair(r["pair"])
         ts = pairs.target.episode_slice(pair["target_episode"])

@@ -17,8 +17,9 @@ def tracking(log: list[StepLog], target_states: np.ndarray, frame_map: np.ndarra
     """How closely the arm followed the paired target recording in space, a diagnostic independent
     of latents: per step, the tool position after it against the recording's at the frame of the goal
     of source index i before the step (i + Delta matched by `matched_target_frame`): the goal planned
-    toward, or with `imitate.lookahead` L the walk's own goal, L source frames short of it; in mm; and the last position against the recording's last frame, where
-    the demo ended (for `reach`: at the marker). `target_states` (T, 7) of the paired recording.
+    toward, or with `imitate.lookahead` L the walk's own goal, L source frames short of it; in mm;
+    and the last position against the recording's last frame, where the demo ended (for `reach`: at
+    the marker). `target_states` (T, 7) of the paired recording.
     With `ray` (the camera's unit ray, `CameraSpec.ray`) the final offset is also split along it
     (signed, + toward the camera: what one view cannot see) and across it, mm."""
     if not log:
